@@ -1,0 +1,8 @@
+# Same fields as darknet_ros_msgs/BoundingBox.
+float64 probability
+int64 xmin
+int64 ymin
+int64 xmax
+int64 ymax
+int16 id
+string Class

@@ -1,0 +1,1 @@
+"""yolo_store: persistent object map from YOLO detections on organized RGB-D clouds."""

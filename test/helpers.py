@@ -1,0 +1,27 @@
+"""Helpers for tests: recorded data paths and polling."""
+import os
+import time
+
+import pytest
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SHARED_DATA = os.path.normpath(os.path.join(REPO, '..', 'shared', 'data'))
+
+
+def shared_data(*parts):
+    """Path of a file in ../shared/data; fails the test (never skips) when it is missing."""
+    path = os.path.join(SHARED_DATA, *parts)
+    if not os.path.exists(path):
+        pytest.fail('recorded data missing: %s (expected ../shared/data beside the repo)' % path)
+    return path
+
+
+def wait_for(predicate, timeout=10.0, interval=0.05, what='condition'):
+    """Poll ``predicate`` until it returns a truthy value; fail the test on timeout."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    pytest.fail('timed out after %.1f s waiting for %s' % (timeout, what))
