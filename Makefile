@@ -6,7 +6,7 @@ DATA ?= ../shared/data/tum_fr1_desk
 .PHONY: setup test bench demo clean
 
 setup:
-	@bash tools/setup.sh
+	@mkdir -p .build && flock .build/.setup.lock bash tools/setup.sh
 
 test: setup
 	@$(ENV) && python3 -m pytest test -q -p no:cacheprovider
