@@ -1,0 +1,418 @@
+"""Fusion of stored 3D boxes into one object per real object (no rospy).
+
+The algorithm of the thesis's visualization node, made incremental:
+
+* boxes are processed from the oldest stored message to the newest;
+* boxes of excluded classes (``person``: people move) and boxes with a confidence
+  below the threshold never enter the map;
+* a new box *replaces* every map object whose centre is closer than half the new
+  box's length (its largest extent); the merged object's weight is the sum of the
+  weights, and its position and size are the weighted mean of the replaced objects
+  and the new box (equal weights give the mean);
+* an unmatched box becomes a new object with the weight increment (1);
+* the shape follows the class (spheres, cylinders, everything else a cube).
+
+Beyond the thesis each object keeps confidence-weighted label votes (its label is
+the majority), boxes merge only with objects of the same class or of a class listed
+as confusable (or any class when ``merge_across_classes``), object ids are stable,
+and the map remembers the last message it fused, so ``update`` with only the new
+messages gives exactly (bit for bit) the map a full re-fusion from scratch gives.
+Merges sum in object-id order, which makes the result independent of the row order
+in memory, so a map restored from its documents continues identically.
+"""
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+SHAPES = ('cube', 'sphere', 'cylinder')
+STATE_VERSION = 1
+
+
+class FusionConfigError(ValueError):
+    """A fusion parameter has a value that cannot work."""
+
+
+@dataclass
+class FusionConfig:
+    confidence_threshold: float = 0.35
+    excluded_classes: tuple = ('person',)
+    sphere_classes: tuple = ('apple', 'orange', 'sports ball')
+    cylinder_classes: tuple = ('cup', 'bottle', 'vase')
+    # Marker extent = fused size * factor of the object's shape.
+    shape_scale: dict = field(default_factory=lambda: {'cube': 1.0, 'sphere': 0.9, 'cylinder': 0.9})
+    weight_increment: float = 1.0
+    # A box replaces objects closer than this factor times its largest extent.
+    match_radius_factor: float = 0.5
+    merge_across_classes: bool = False
+    # Groups of classes a detector confuses for the same object (the thesis saw an
+    # orange first detected as an apple); a box may merge into an object of its group.
+    confusable_classes: tuple = (('apple', 'orange'),)
+
+    def __post_init__(self):
+        self.excluded_classes = tuple(str(c) for c in self.excluded_classes)
+        self.sphere_classes = tuple(str(c) for c in self.sphere_classes)
+        self.cylinder_classes = tuple(str(c) for c in self.cylinder_classes)
+        self.confusable_classes = tuple(tuple(str(c) for c in g) for g in self.confusable_classes)
+        self.shape_scale = dict(self.shape_scale)
+        for name in ('confidence_threshold', 'weight_increment', 'match_radius_factor'):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+                raise FusionConfigError('%s must be a finite number, got %r' % (name, value))
+            setattr(self, name, float(value))
+        if self.weight_increment <= 0:
+            raise FusionConfigError('weight_increment must be > 0, got %r' % self.weight_increment)
+        if self.match_radius_factor < 0:
+            raise FusionConfigError('match_radius_factor must be >= 0, got %r' % self.match_radius_factor)
+        for shape in SHAPES:
+            self.shape_scale.setdefault(shape, 1.0)
+        for shape, factor in self.shape_scale.items():
+            if shape not in SHAPES:
+                raise FusionConfigError('shape_scale has unknown shape %r (known: %s)' % (shape, ', '.join(SHAPES)))
+            if not isinstance(factor, (int, float)) or not (factor > 0 and math.isfinite(factor)):
+                raise FusionConfigError('shape_scale.%s must be a positive number, got %r' % (shape, factor))
+            self.shape_scale[shape] = float(factor)
+        both = set(self.sphere_classes) & set(self.cylinder_classes)
+        if both:
+            raise FusionConfigError('classes listed both as sphere and cylinder: %s' % ', '.join(sorted(both)))
+        self.merge_across_classes = bool(self.merge_across_classes)
+        self._groups = {}
+        for group in self.confusable_classes:
+            for c in group:
+                self._groups.setdefault(c, set()).update(group)
+
+    @classmethod
+    def from_dict(cls, params):
+        """A config from a parameter dict (unknown keys are an error, naming them)."""
+        params = dict(params or {})
+        known = set(cls.__dataclass_fields__)
+        unknown = set(params) - known
+        if unknown:
+            raise FusionConfigError('unknown fusion parameter(s): %s (known: %s)'
+                                    % (', '.join(sorted(unknown)), ', '.join(sorted(known))))
+        return cls(**params)
+
+    def shape_of(self, label):
+        if label in self.sphere_classes:
+            return 'sphere'
+        if label in self.cylinder_classes:
+            return 'cylinder'
+        return 'cube'
+
+    def may_merge(self, box_label, object_label):
+        if self.merge_across_classes or box_label == object_label:
+            return True
+        return object_label in self._groups.get(box_label, ())
+
+    def fingerprint(self):
+        """A short hash of everything that changes the fused result."""
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != 'shape_scale'}
+        text = json.dumps(d, sort_keys=True, default=list)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+@dataclass
+class Box:
+    """One stored 3D box: centre and extents in the map frame [m]."""
+    centre: tuple
+    size: tuple
+    label: str
+    confidence: float
+    stamp_ns: int = 0
+
+
+@dataclass
+class FusedObject:
+    id: int
+    position: tuple
+    size: tuple
+    weight: float
+    votes: dict                    # label -> sum of confidences
+    times_seen: int
+    first_seen_ns: int
+    last_seen_ns: int
+    first_message_id: int
+    last_message_id: int
+    label: str = ''
+    label_share: float = 0.0
+
+    def __post_init__(self):
+        self._elect()
+
+    def _elect(self):
+        # Majority of the votes; a tie goes to the alphabetically first label.
+        total = sum(self.votes.values())
+        self.label = min(self.votes, key=lambda k: (-self.votes[k], k)) if self.votes else ''
+        self.label_share = self.votes[self.label] / total if total > 0 else 0.0
+
+    def to_document(self, shape):
+        return {
+            'object_id': self.id, 'label': self.label, 'label_share': self.label_share,
+            'votes': [[k, self.votes[k]] for k in sorted(self.votes)],
+            'shape': shape,
+            'position': {'x': self.position[0], 'y': self.position[1], 'z': self.position[2]},
+            'size': {'x': self.size[0], 'y': self.size[1], 'z': self.size[2]},
+            'weight': self.weight, 'times_seen': self.times_seen,
+            'first_seen_ns': self.first_seen_ns, 'last_seen_ns': self.last_seen_ns,
+            'first_message_id': self.first_message_id, 'last_message_id': self.last_message_id,
+        }
+
+    @classmethod
+    def from_document(cls, doc):
+        p, s = doc['position'], doc['size']
+        return cls(id=int(doc['object_id']),
+                   position=(float(p['x']), float(p['y']), float(p['z'])),
+                   size=(float(s['x']), float(s['y']), float(s['z'])),
+                   weight=float(doc['weight']),
+                   votes={str(k): float(v) for k, v in doc['votes']},
+                   times_seen=int(doc['times_seen']),
+                   first_seen_ns=int(doc['first_seen_ns']), last_seen_ns=int(doc['last_seen_ns']),
+                   first_message_id=int(doc['first_message_id']),
+                   last_message_id=int(doc['last_message_id']))
+
+
+def _stamp_ns(header):
+    stamp = getattr(header, 'stamp', None)
+    if stamp is None:
+        return 0
+    return int(getattr(stamp, 'secs', 0)) * 1000000000 + int(getattr(stamp, 'nsecs', 0))
+
+
+def boxes_from_array(array):
+    """(boxes, problems) of a pom_Array-like message.
+
+    A box with a non-finite centre or a negative / non-finite extent, an empty label
+    or a non-finite confidence is left out and described in ``problems``.
+    """
+    boxes, problems = [], []
+    array_ns = _stamp_ns(getattr(array, 'header', None))
+    for i, m in enumerate(getattr(array, 'msgs', ()) or ()):
+        try:
+            centre = (float(m.x), float(m.y), float(m.z))
+            size = (float(m.lx), float(m.ly), float(m.lz))
+            label = str(m.label.name)
+            confidence = float(m.label.confidence)
+        except (AttributeError, TypeError, ValueError) as e:
+            problems.append('box %d: not a pom_msg (%s)' % (i, e))
+            continue
+        if not all(math.isfinite(v) for v in centre):
+            problems.append('box %d (%s): centre is not finite %r' % (i, label, centre))
+        elif not all(math.isfinite(v) and v >= 0 for v in size):
+            problems.append('box %d (%s): extents must be finite and >= 0, got %r' % (i, label, size))
+        elif not label:
+            problems.append('box %d: empty label' % i)
+        elif not math.isfinite(confidence):
+            problems.append('box %d (%s): confidence is not finite' % (i, label))
+        else:
+            ns = _stamp_ns(getattr(m, 'header', None)) or array_ns
+            boxes.append(Box(centre, size, label, confidence, ns))
+    return boxes, problems
+
+
+@dataclass
+class UpdateResult:
+    arrays: int = 0             # arrays fused by this update
+    old_arrays: int = 0         # arrays skipped because the map already holds them
+    boxes: int = 0              # boxes that entered the map
+    filtered: int = 0           # boxes of excluded classes or below the confidence threshold
+    changed: set = field(default_factory=set)   # ids of new or changed objects
+    removed: set = field(default_factory=set)   # ids of objects replaced by a merge
+    problems: list = field(default_factory=list)  # (message_id, text) of bad boxes
+
+    def merge(self, other):
+        self.arrays += other.arrays
+        self.old_arrays += other.old_arrays
+        self.boxes += other.boxes
+        self.filtered += other.filtered
+        self.removed = (self.removed | other.removed) - other.changed
+        self.changed = (self.changed - other.removed) | other.changed
+        self.problems += other.problems
+
+
+class FusedMap:
+    """The fused object map in memory, updated one stored message at a time."""
+
+    def __init__(self, config=None):
+        self.config = config or FusionConfig()
+        self.last_message_id = 0
+        self.next_id = 1
+        self.arrays_fused = 0
+        self.boxes_fused = 0
+        self._objects = {}                   # id -> FusedObject
+        # Rows of object centres for vectorized matching; _row_ids[r] is the id in row r.
+        self._centres = np.empty((64, 3))
+        self._row_ids = []
+        self._row_of = {}
+
+    # ---- reading -------------------------------------------------------------------
+    def objects(self):
+        """All objects, ordered by id."""
+        return [self._objects[i] for i in sorted(self._objects)]
+
+    def get(self, object_id):
+        return self._objects.get(object_id)
+
+    def __len__(self):
+        return len(self._objects)
+
+    def shape_of(self, obj):
+        return self.config.shape_of(obj.label)
+
+    # ---- updating ------------------------------------------------------------------
+    def update(self, pom_arrays):
+        """Fuse pom_Array messages (ascending message_id); returns an UpdateResult.
+
+        Arrays at or below the last fused message_id are skipped, so reading the same
+        messages twice (a wake-up and a poll) changes nothing.
+        """
+        result = UpdateResult()
+        for array in pom_arrays:
+            message_id = int(array.message_id)
+            if message_id <= self.last_message_id:
+                result.old_arrays += 1
+                continue
+            boxes, problems = boxes_from_array(array)
+            result.problems += [(message_id, p) for p in problems]
+            result.merge(self.update_boxes(message_id, boxes))
+        return result
+
+    def update_boxes(self, message_id, boxes):
+        """Fuse the boxes of one message (its message_id must be above the last one)."""
+        if message_id <= self.last_message_id:
+            raise ValueError('message_id %d is not after the last fused one (%d)'
+                             % (message_id, self.last_message_id))
+        cfg = self.config
+        result = UpdateResult(arrays=1)
+        for box in boxes:
+            if box.label in cfg.excluded_classes or box.confidence < cfg.confidence_threshold:
+                result.filtered += 1
+                continue
+            kept, gone = self._fuse_box(message_id, box)
+            result.boxes += 1
+            result.removed = (result.removed | gone) - {kept}
+            result.changed = (result.changed - gone) | {kept}
+        self.last_message_id = message_id
+        self.arrays_fused += 1
+        self.boxes_fused += result.boxes
+        return result
+
+    def _matches(self, box):
+        n = len(self._row_ids)
+        if n == 0:
+            return []
+        radius = self.config.match_radius_factor * max(box.size)
+        d = self._centres[:n] - np.asarray(box.centre)
+        close = np.flatnonzero(np.einsum('ij,ij->i', d, d) < radius * radius)
+        ids = [self._row_ids[r] for r in close]
+        return sorted(i for i in ids if self.config.may_merge(box.label, self._objects[i].label))
+
+    def _fuse_box(self, message_id, box):
+        w_box = self.config.weight_increment
+        matched = [self._objects[i] for i in self._matches(box)]
+        if not matched:
+            obj = FusedObject(id=self.next_id, position=tuple(box.centre), size=tuple(box.size),
+                              weight=w_box, votes={box.label: box.confidence}, times_seen=1,
+                              first_seen_ns=box.stamp_ns, last_seen_ns=box.stamp_ns,
+                              first_message_id=message_id, last_message_id=message_id)
+            self.next_id += 1
+            self._put(obj)
+            return obj.id, set()
+        # Weighted mean of the replaced objects (in id order) and the new box.
+        weight = sum(o.weight for o in matched) + w_box
+        position = tuple((sum(o.weight * o.position[k] for o in matched) + w_box * box.centre[k]) / weight
+                         for k in range(3))
+        size = tuple((sum(o.weight * o.size[k] for o in matched) + w_box * box.size[k]) / weight
+                     for k in range(3))
+        votes = {}
+        for o in matched:
+            for label, v in o.votes.items():
+                votes[label] = votes.get(label, 0.0) + v
+        votes[box.label] = votes.get(box.label, 0.0) + box.confidence
+        keep = matched[0]
+        merged = FusedObject(id=keep.id, position=position, size=size, weight=weight, votes=votes,
+                             times_seen=sum(o.times_seen for o in matched) + 1,
+                             first_seen_ns=min([o.first_seen_ns for o in matched] + [box.stamp_ns]),
+                             last_seen_ns=max([o.last_seen_ns for o in matched] + [box.stamp_ns]),
+                             first_message_id=min(o.first_message_id for o in matched),
+                             last_message_id=message_id)
+        gone = {o.id for o in matched[1:]}
+        for i in gone:
+            self.remove(i)
+        self._put(merged)
+        return merged.id, gone
+
+    def _put(self, obj):
+        row = self._row_of.get(obj.id)
+        if row is None:
+            row = len(self._row_ids)
+            if row == len(self._centres):
+                self._centres = np.concatenate([self._centres, np.empty_like(self._centres)])
+            self._row_ids.append(obj.id)
+            self._row_of[obj.id] = row
+        self._centres[row] = obj.position
+        self._objects[obj.id] = obj
+
+    def remove(self, object_id):
+        """Take an object out of the map; returns it (None when unknown)."""
+        obj = self._objects.pop(object_id, None)
+        if obj is None:
+            return None
+        row = self._row_of.pop(object_id)
+        last = len(self._row_ids) - 1
+        if row != last:
+            moved = self._row_ids[last]
+            self._row_ids[row] = moved
+            self._centres[row] = self._centres[last]
+            self._row_of[moved] = row
+        self._row_ids.pop()
+        return obj
+
+    # ---- persistence ---------------------------------------------------------------
+    def object_document(self, object_id):
+        obj = self._objects[object_id]
+        return obj.to_document(self.shape_of(obj))
+
+    def object_documents(self):
+        return [self.object_document(i) for i in sorted(self._objects)]
+
+    def state_document(self):
+        return {'version': STATE_VERSION, 'last_message_id': self.last_message_id,
+                'next_id': self.next_id, 'arrays_fused': self.arrays_fused,
+                'boxes_fused': self.boxes_fused, 'object_count': len(self._objects),
+                'config': self.config.fingerprint()}
+
+    @classmethod
+    def from_documents(cls, config, state, object_docs):
+        """A map restored from ``state_document()`` and ``object_documents()``.
+
+        Raises ValueError (saying why) when the documents do not describe a map made
+        with this config, so the caller rebuilds from the message history instead.
+        """
+        if state.get('version') != STATE_VERSION:
+            raise ValueError('stored map has format version %r, expected %d' % (state.get('version'), STATE_VERSION))
+        if state.get('config') != config.fingerprint():
+            raise ValueError('stored map was fused with other fusion parameters')
+        fused = cls(config)
+        fused.last_message_id = int(state['last_message_id'])
+        fused.next_id = int(state['next_id'])
+        fused.arrays_fused = int(state['arrays_fused'])
+        fused.boxes_fused = int(state['boxes_fused'])
+        for doc in sorted(object_docs, key=lambda d: int(d['object_id'])):
+            obj = FusedObject.from_document(doc)
+            if obj.id >= fused.next_id or obj.last_message_id > fused.last_message_id:
+                raise ValueError('stored object %d is newer than the stored map state '
+                                 '(an interrupted save)' % obj.id)
+            fused._put(obj)
+        if len(fused) != int(state['object_count']):
+            raise ValueError('stored map has %d objects, its state says %d (an interrupted save)'
+                             % (len(fused), int(state['object_count'])))
+        return fused
+
+
+def fuse_all(arrays, config=None):
+    """A full fusion from scratch (the thesis's way: every stored message, oldest first)."""
+    fused = FusedMap(config)
+    fused.update(sorted(arrays, key=lambda a: int(a.message_id)))
+    return fused

@@ -1,0 +1,259 @@
+"""Fusion of stored boxes (the thesis's visualization node, made incremental):
+filter, shape, replacement, weighted averaging, label votes, persistence."""
+import random
+from types import SimpleNamespace as NS
+
+import pytest
+
+from yolo_store.fusion import (Box, FusedMap, FusionConfig, FusionConfigError, boxes_from_array,
+                               fuse_all)
+
+
+def box(x, y, z, l=0.2, label='cup', conf=0.9, stamp_ns=0, size=None):
+    return Box((x, y, z), size or (l, l, l), label, conf, stamp_ns)
+
+
+def pom(message_id, boxes, stamp=(0, 0)):
+    """A pom_Array-like message (the fields the fusion reads)."""
+    header = NS(stamp=NS(secs=stamp[0], nsecs=stamp[1]))
+    msgs = [NS(header=NS(stamp=NS(secs=0, nsecs=0)), x=b.centre[0], y=b.centre[1], z=b.centre[2],
+               lx=b.size[0], ly=b.size[1], lz=b.size[2], label=NS(name=b.label, confidence=b.confidence))
+            for b in boxes]
+    return NS(header=header, message_id=message_id, msgs=msgs)
+
+
+def only(fused):
+    objs = fused.objects()
+    assert len(objs) == 1, objs
+    return objs[0]
+
+
+# ---- filter ------------------------------------------------------------------------------
+
+def test_person_and_low_confidence_never_enter_the_map():
+    fused = FusedMap()
+    r = fused.update_boxes(1, [box(0, 0, 0, label='person'), box(1, 0, 0, conf=0.34),
+                               box(2, 0, 0, conf=0.35), box(3, 0, 0, label='bottle', conf=0.5)])
+    assert (r.filtered, r.boxes) == (2, 2)
+    assert [(o.label, o.position) for o in fused.objects()] == [('cup', (2, 0, 0)), ('bottle', (3, 0, 0))]
+
+
+def test_excluded_classes_and_threshold_are_configurable():
+    fused = FusedMap(FusionConfig(confidence_threshold=0.1, excluded_classes=['dog']))
+    fused.update_boxes(1, [box(0, 0, 0, label='person', conf=0.2), box(5, 0, 0, label='dog')])
+    assert [o.label for o in fused.objects()] == ['person']
+
+
+# ---- shape -------------------------------------------------------------------------------
+
+def test_shape_by_class_and_lists_from_config():
+    cfg = FusionConfig()
+    assert [cfg.shape_of(c) for c in ('apple', 'orange', 'sports ball')] == ['sphere'] * 3
+    assert [cfg.shape_of(c) for c in ('cup', 'bottle', 'vase')] == ['cylinder'] * 3
+    assert [cfg.shape_of(c) for c in ('keyboard', 'tv', 'book')] == ['cube'] * 3
+    cfg = FusionConfig(sphere_classes=['bowl'], cylinder_classes=['apple'])
+    assert (cfg.shape_of('bowl'), cfg.shape_of('apple'), cfg.shape_of('cup')) == ('sphere', 'cylinder', 'cube')
+
+
+def test_bad_config_values_are_named():
+    with pytest.raises(FusionConfigError, match='weight_increment'):
+        FusionConfig(weight_increment=0)
+    with pytest.raises(FusionConfigError, match='shape_scale.sphere'):
+        FusionConfig(shape_scale={'sphere': -1})
+    with pytest.raises(FusionConfigError, match='pyramid'):
+        FusionConfig(shape_scale={'pyramid': 1})
+    with pytest.raises(FusionConfigError, match='both as sphere and cylinder: cup'):
+        FusionConfig(sphere_classes=['cup'])
+    with pytest.raises(FusionConfigError, match='unknown fusion parameter.*threshold'):
+        FusionConfig.from_dict({'threshold': 0.3})
+
+
+# ---- replacement and weighted averaging ---------------------------------------------------
+
+def test_equal_weights_give_the_mean_and_weights_add():
+    fused = FusedMap()
+    fused.update_boxes(1, [box(1.0, 2.0, 0.5, size=(0.2, 0.1, 0.3))])
+    # 0.08 m away < half the new box's length (0.1 m): replaces it.
+    fused.update_boxes(2, [box(1.08, 2.0, 0.5, size=(0.2, 0.2, 0.1))])
+    o = only(fused)
+    assert o.weight == 2.0
+    assert o.position == pytest.approx((1.04, 2.0, 0.5), abs=1e-12)
+    assert o.size == pytest.approx((0.2, 0.15, 0.2), abs=1e-12)
+    assert (o.id, o.times_seen, o.first_message_id, o.last_message_id) == (1, 2, 1, 2)
+
+
+def test_position_moves_towards_the_box_by_the_weights():
+    fused = FusedMap()
+    for mid in (1, 2, 3):     # three identical boxes: weight 3 at x = 0
+        fused.update_boxes(mid, [box(0.0, 0.0, 0.0, l=0.4)])
+    fused.update_boxes(4, [box(0.1, 0.0, 0.0, l=0.8)])
+    o = only(fused)
+    # (3 * 0.0 + 1 * 0.1) / 4 = 0.025; size (3 * 0.4 + 0.8) / 4 = 0.5
+    assert o.weight == 4.0
+    assert o.position == pytest.approx((0.025, 0, 0), abs=1e-12)
+    assert o.size == pytest.approx((0.5, 0.5, 0.5), abs=1e-12)
+
+
+def test_weight_increment_parameter():
+    fused = FusedMap(FusionConfig(weight_increment=2.0))
+    fused.update_boxes(1, [box(0.0, 0, 0)])
+    fused.update_boxes(2, [box(0.06, 0, 0)])
+    fused.update_boxes(3, [box(0.06, 0, 0)])
+    o = only(fused)
+    # weight 2 at 0.03 after two boxes, then (4 * 0.03 + 2 * 0.06) / 6 = 0.04
+    assert o.weight == 6.0
+    assert o.position[0] == pytest.approx(0.04, abs=1e-12)
+
+
+def test_only_objects_closer_than_half_the_new_box_length_are_replaced():
+    fused = FusedMap()
+    fused.update_boxes(1, [box(0, 0, 0, l=0.1)])
+    # Largest extent 0.3 -> radius 0.15: 0.149 replaces, 0.151 is a new object.
+    fused.update_boxes(2, [box(0.149, 0, 0, size=(0.1, 0.3, 0.1))])
+    assert len(fused) == 1
+    fused.update_boxes(3, [box(0.0745 + 0.151, 0, 0, size=(0.1, 0.3, 0.1))])
+    assert len(fused) == 2
+    # The radius is the NEW box's: a small box next to a big object starts a new object.
+    fused = FusedMap()
+    fused.update_boxes(1, [box(0, 0, 0, l=1.0)])
+    fused.update_boxes(2, [box(0.2, 0, 0, l=0.2)])
+    assert len(fused) == 2
+
+
+def test_a_box_replaces_every_object_in_reach_and_they_become_one():
+    fused = FusedMap()
+    fused.update_boxes(1, [box(0.0, 0, 0, l=0.1), box(0.4, 0, 0, l=0.1), box(2.0, 0, 0, l=0.1)])
+    fused.update_boxes(2, [box(0.4, 0, 0, l=0.1)])            # object 2 gets weight 2
+    r = fused.update_boxes(3, [box(0.2, 0, 0, l=0.6)])         # reaches objects 1 and 2
+    assert (r.changed, r.removed) == ({1}, {2})
+    objs = fused.objects()
+    assert [o.id for o in objs] == [1, 3]
+    # weights 1 (x 0.0) + 2 (x 0.4) + 1 (x 0.2): x = 1.0 / 4 = 0.25; size (0.1 + 0.2 + 0.6) / 4
+    assert objs[0].weight == 4.0
+    assert objs[0].position[0] == pytest.approx(0.25, abs=1e-12)
+    assert objs[0].size[0] == pytest.approx(0.225, abs=1e-12)
+    assert objs[0].times_seen == 4
+    assert objs[1].position == (2.0, 0, 0)
+
+
+# ---- labels ------------------------------------------------------------------------------
+
+def test_confidence_weighted_votes_give_the_majority_label():
+    # The thesis's orange first detected as apple: apple and orange are confusable.
+    fused = FusedMap()
+    fused.update_boxes(1, [box(0, 0, 0, label='apple', conf=0.9)])
+    fused.update_boxes(2, [box(0, 0, 0, label='orange', conf=0.5)])
+    assert only(fused).label == 'apple'
+    fused.update_boxes(3, [box(0, 0, 0, label='orange', conf=0.6)])
+    o = only(fused)
+    assert o.label == 'orange'
+    assert o.votes == pytest.approx({'apple': 0.9, 'orange': 1.1})
+    assert o.label_share == pytest.approx(1.1 / 2.0)
+    assert fused.shape_of(o) == 'sphere'
+
+
+def test_different_classes_merge_only_when_allowed():
+    boxes = [[box(0, 0, 0, label='cup')], [box(0.02, 0, 0, label='bottle')]]
+    fused = FusedMap()
+    for i, b in enumerate(boxes, 1):
+        fused.update_boxes(i, b)
+    assert sorted(o.label for o in fused.objects()) == ['bottle', 'cup']
+    fused = FusedMap(FusionConfig(confusable_classes=[['cup', 'bottle', 'vase']]))
+    for i, b in enumerate(boxes, 1):
+        fused.update_boxes(i, b)
+    assert len(fused) == 1
+    fused = FusedMap(FusionConfig(merge_across_classes=True, confusable_classes=[]))
+    for i, b in enumerate(boxes, 1):
+        fused.update_boxes(i, b)
+    assert only(fused).votes == pytest.approx({'cup': 0.9, 'bottle': 0.9})
+
+
+# ---- messages, times, bad input -----------------------------------------------------------
+
+def test_arrays_in_order_times_and_already_fused_arrays_are_skipped():
+    fused = FusedMap()
+    r = fused.update([pom(5, [box(0, 0, 0)], stamp=(100, 5)), pom(7, [], stamp=(101, 0)),
+                      pom(9, [box(0, 0, 0)], stamp=(102, 250))])
+    assert (r.arrays, r.boxes, fused.last_message_id) == (3, 2, 9)
+    o = only(fused)
+    assert (o.first_seen_ns, o.last_seen_ns) == (100000000005, 102000000250)
+    r = fused.update([pom(9, [box(3, 0, 0)]), pom(4, [box(3, 0, 0)])])
+    assert (r.arrays, r.old_arrays, len(fused)) == (0, 2, 1)
+    with pytest.raises(ValueError, match='not after'):
+        fused.update_boxes(9, [])
+
+
+def test_bad_boxes_are_named_and_left_out():
+    nan = float('nan')
+    arr = pom(1, [box(nan, 0, 0), box(0, 0, 0, size=(-0.1, 0.1, 0.1)), box(0, 0, 0, label=''),
+                  box(1, 1, 1)])
+    arr.msgs.append('not a box')
+    boxes, problems = boxes_from_array(arr)
+    assert [b.centre for b in boxes] == [(1, 1, 1)]
+    assert len(problems) == 4
+    assert 'centre is not finite' in problems[0] and 'extents' in problems[1]
+    assert 'empty label' in problems[2] and 'not a pom_msg' in problems[3]
+    fused = FusedMap()
+    r = fused.update([arr])
+    assert len(fused) == 1 and [m for m, _ in r.problems] == [1, 1, 1, 1]
+
+
+# ---- incremental == full re-fusion, persistence -------------------------------------------
+
+def random_history(n_arrays, seed):
+    """Detections of a few fixed objects with noise, plus people and weak boxes."""
+    rng = random.Random(seed)
+    objects = [((rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(0, 1.5)),
+                rng.uniform(0.05, 0.5), rng.choice(['cup', 'bottle', 'apple', 'orange', 'book', 'tv']))
+               for _ in range(25)]
+    arrays = []
+    for mid in range(1, n_arrays + 1):
+        boxes = []
+        for centre, l, label in rng.sample(objects, 4):
+            c = tuple(v + rng.gauss(0, 0.02) for v in centre)
+            lab = label if rng.random() > 0.1 else rng.choice(['person', 'apple', 'cup'])
+            boxes.append(box(*c, size=tuple(l * rng.uniform(0.8, 1.2) for _ in range(3)),
+                             label=lab, conf=rng.uniform(0.2, 1.0), stamp_ns=mid * 33000000))
+        arrays.append(pom(mid, boxes, stamp=(mid, 0)))
+    return arrays
+
+
+def test_incremental_updates_equal_a_full_refusion_exactly():
+    arrays = random_history(300, seed=4)
+    full = fuse_all(arrays)
+    assert 10 <= len(full) < 200
+    incremental = FusedMap()
+    rng = random.Random(1)
+    i = 0
+    while i < len(arrays):
+        n = rng.randint(1, 20)
+        # Each batch overlaps the previous one, as a wake-up and a poll reading the same messages.
+        incremental.update(arrays[max(0, i - 3):i + n])
+        i += n
+    assert incremental.objects() == full.objects()          # exact float equality
+    assert incremental.state_document() == full.state_document()
+
+
+def test_restored_map_continues_exactly_like_the_uninterrupted_one():
+    arrays = random_history(200, seed=9)
+    full = fuse_all(arrays)
+    first = fuse_all(arrays[:120])
+    docs = first.object_documents()
+    random.Random(2).shuffle(docs)              # a database returns documents in any order
+    restored = FusedMap.from_documents(FusionConfig(), first.state_document(), docs)
+    assert restored.objects() == first.objects()
+    restored.update(arrays[120:])
+    assert restored.objects() == full.objects()
+
+
+def test_restore_refuses_interrupted_saves_and_other_parameters():
+    arrays = random_history(50, seed=3)
+    fused = fuse_all(arrays[:30])
+    state, docs = fused.state_document(), fused.object_documents()
+    later = fuse_all(arrays).object_documents()
+    with pytest.raises(ValueError, match='interrupted save'):
+        FusedMap.from_documents(FusionConfig(), state, later)
+    with pytest.raises(ValueError, match='interrupted save'):
+        FusedMap.from_documents(FusionConfig(), state, docs[1:])
+    with pytest.raises(ValueError, match='other fusion parameters'):
+        FusedMap.from_documents(FusionConfig(confidence_threshold=0.5), state, docs)
