@@ -1,0 +1,333 @@
+"""2D detector boxes + organized cloud -> 3D boxes in the map frame (no rospy).
+
+Two estimators:
+
+``thesis``  (the original object mapping node, thesis Section 5.1)
+    The box centre pixel and a five-point cross around it (up, down, left,
+    right at +-h/10, +-w/10 of the box size, +-/4 for tiny boxes) are each
+    moved to the nearest valid (non-NaN) pixel by a square spiral search
+    (thesis Figure 5.2), transformed to the map frame; height = z(up) - z(down),
+    width = x-y distance of left and right, both scaled from the cross to the
+    full box by the pixel ratio.  Standing objects get their centre moved back
+    along the viewing ray by half the width, lx = ly = width, lz = height;
+    lying ones (height < width / lying_factor) keep the surface point and get
+    lz = lying_height.
+
+``cluster``
+    All valid points inside the box shrunk by ``box_shrink`` on each side; the
+    depth cluster that contains the centre point (gaps in sorted depth larger
+    than ``cluster_gap`` separate the object from background at the box edges);
+    robust percentile extents of those points in the gravity-aligned map frame.
+    The hidden back of a standing object is completed by assuming it is at least
+    as deep (along the horizontal viewing direction) as it is wide.
+
+Inputs are numpy arrays: ``xyz`` (H, W, 3) float32 in the camera frame, NaN
+where there is no point; boxes as pixel corners (xmin, ymin, xmax, ymax); a
+4x4 ``map_from_camera`` matrix.  Every function is vectorized over pixels.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+ESTIMATORS = ('cluster', 'thesis')
+
+
+@dataclass
+class LiftParams:
+    max_layers: int = 3           # spiral rings searched around a NaN pixel
+    lying_factor: float = 7.0     # height < width / lying_factor -> lying object
+    lying_height: float = 0.05    # lz of a lying object [m]
+    box_shrink: float = 0.1       # cluster: fraction of the box cut off on each side
+    cluster_gap: float = 0.04     # cluster: depth gap separating clusters [m]
+    extent_percentile: float = 5.0  # cluster: robust extents from P to 100-P
+    min_points: int = 10          # cluster: fewer valid points -> box dropped
+
+
+@dataclass
+class Lifted:
+    """Result for one 2D box: a centre and size in the map frame, or why it was dropped."""
+    centre: np.ndarray = None     # (3,) map frame [m]
+    size: np.ndarray = None       # (3,) lx, ly, lz [m]
+    lying: bool = False
+    reason: str = None            # set when the box was dropped
+    note: str = None              # set when the box was usable after a correction
+
+    @property
+    def ok(self):
+        return self.reason is None
+
+
+# ---------------------------------------------------------------- spiral search
+
+def spiral_offsets(max_layers):
+    """(N, 2) pixel offsets (dv, du) in the thesis's visiting order.
+
+    Offset 0 is the centre.  Ring k (k = 1..max_layers) starts k up and k left
+    of the centre and walks clockwise (right along the top row, down the right
+    column, left along the bottom row, up the left column) back to its start;
+    it has 8k pixels.
+    """
+    out = [(0, 0)]
+    for k in range(1, int(max_layers) + 1):
+        out += [(-k, du) for du in range(-k, k)]          # top row, walking right
+        out += [(dv, k) for dv in range(-k, k)]           # right column, walking down
+        out += [(k, du) for du in range(k, -k, -1)]       # bottom row, walking left
+        out += [(dv, -k) for dv in range(k, -k, -1)]      # left column, walking up
+    return np.array(out, dtype=np.int64)
+
+
+_SPIRALS = {}
+
+
+def _spiral(max_layers):
+    s = _SPIRALS.get(max_layers)
+    if s is None:
+        s = _SPIRALS[max_layers] = spiral_offsets(max_layers)
+    return s
+
+
+def valid_mask(xyz):
+    """(H, W) bool: the pixel has a finite point."""
+    return np.isfinite(xyz).all(axis=-1)
+
+
+def nearest_valid(valid, pixels, max_layers=3):
+    """Nearest valid pixels by the spiral search, vectorized over many start pixels.
+
+    valid: (H, W) bool; pixels: (M, 2) int (v, u) start pixels.
+    Returns (M, 2) int found pixels and (M,) bool found; pixels outside the
+    image are skipped, more than ``max_layers`` rings -> not found.
+    """
+    h, w = valid.shape
+    pixels = np.asarray(pixels, dtype=np.int64).reshape(-1, 2)
+    cand = pixels[:, None, :] + _spiral(max_layers)[None, :, :]        # (M, K, 2)
+    inside = (cand[..., 0] >= 0) & (cand[..., 0] < h) & (cand[..., 1] >= 0) & (cand[..., 1] < w)
+    vv = np.clip(cand[..., 0], 0, h - 1)
+    uu = np.clip(cand[..., 1], 0, w - 1)
+    ok = inside & valid[vv, uu]
+    found = ok.any(axis=1)
+    first = ok.argmax(axis=1)
+    result = cand[np.arange(len(pixels)), first]
+    result[~found] = pixels[~found]
+    return result, found
+
+
+# ---------------------------------------------------------------- boxes
+
+def check_box(xmin, ymin, xmax, ymax, width, height):
+    """Validate one detector box against the image size.
+
+    Returns (box, problem, dropped): ``box`` the box clipped to the image as
+    ints (xmin, ymin, xmax, ymax; xmax/ymax exclusive), ``problem`` a text when
+    the box was clipped or is unusable, ``dropped`` True when it is unusable.
+    """
+    vals = (xmin, ymin, xmax, ymax)
+    if not all(np.isfinite(float(x)) for x in vals):
+        return None, 'box (%s, %s, %s, %s) has non-finite corners' % vals, True
+    xmin, ymin, xmax, ymax = (int(round(float(x))) for x in vals)
+    if xmax <= xmin or ymax <= ymin:
+        return None, 'zero-size box (%d, %d)-(%d, %d): %d x %d pixels' % (
+            xmin, ymin, xmax, ymax, xmax - xmin, ymax - ymin), True
+    cx0, cy0 = max(xmin, 0), max(ymin, 0)
+    cx1, cy1 = min(xmax, width), min(ymax, height)
+    if cx1 <= cx0 or cy1 <= cy0:
+        return None, 'box (%d, %d)-(%d, %d) lies outside the %d x %d image' % (
+            xmin, ymin, xmax, ymax, width, height), True
+    problem = None
+    if (cx0, cy0, cx1, cy1) != (xmin, ymin, xmax, ymax):
+        problem = 'box (%d, %d)-(%d, %d) partly outside the %d x %d image, clipped to (%d, %d)-(%d, %d)' % (
+            xmin, ymin, xmax, ymax, width, height, cx0, cy0, cx1, cy1)
+    return (cx0, cy0, cx1, cy1), problem, False
+
+
+def box_centre(box):
+    """Centre pixel (v, u) of a box (xmin, ymin, xmax, ymax), integer as the thesis."""
+    xmin, ymin, xmax, ymax = box
+    return (ymin + ymax) // 2, (xmin + xmax) // 2
+
+
+def cross_offsets(box):
+    """(dv, du): distances of the cross points from the centre.
+
+    h/10 and w/10 keep the box's proportions; boxes under 10 pixels fall back to
+    h/4, w/4 (the original node's rule).  0 means the box is too small.
+    """
+    xmin, ymin, xmax, ymax = box
+    h, w = ymax - ymin, xmax - xmin
+    dv = h // 10 or h // 4
+    du = w // 10 or w // 4
+    return dv, du
+
+
+def cross_pixels(box):
+    """(5, 2) start pixels (v, u): centre, up, down, left, right."""
+    v, u = box_centre(box)
+    dv, du = cross_offsets(box)
+    return np.array([[v, u], [v - dv, u], [v + dv, u], [v, u - du], [v, u + du]], dtype=np.int64)
+
+
+CROSS_NAMES = ('centre', 'up', 'down', 'left', 'right')
+
+
+def _apply(m, pts):
+    pts = np.asarray(pts, np.float64)
+    return pts @ m[:3, :3].T + m[:3, 3]
+
+
+# ---------------------------------------------------------------- thesis estimator
+
+def thesis_from_points(centre, up, down, left, right, camera, cross_px, box_px, params=LiftParams()):
+    """The thesis's box from the five cross points in the map frame.
+
+    cross_px: (dv, du) cross distances in pixels; box_px: (h, w) box size in
+    pixels; camera: camera origin in the map frame.
+    """
+    dv, du = cross_px
+    h, w = box_px
+    height = (up[2] - down[2]) * (h / (2.0 * dv))
+    width = np.hypot(right[0] - left[0], right[1] - left[1]) * (w / (2.0 * du))
+    if height < width / params.lying_factor:
+        return Lifted(centre=np.asarray(centre, float).copy(),
+                      size=np.array([width, width, params.lying_height]), lying=True)
+    ray = np.asarray(centre, float) - camera
+    n = np.linalg.norm(ray)
+    moved = centre + ray / n * (width / 2.0) if n > 0 else np.asarray(centre, float)
+    return Lifted(centre=moved, size=np.array([width, width, height]), lying=False)
+
+
+def lift_thesis(xyz, box, map_from_camera, params=LiftParams(), valid=None):
+    """Thesis estimator for one (already checked and clipped) box."""
+    if valid is None:
+        valid = valid_mask(xyz)
+    dv, du = cross_offsets(box)
+    if dv == 0 or du == 0:
+        return Lifted(reason='box %s is too small for the five-point cross (%d x %d pixels)'
+                      % (tuple(box), box[2] - box[0], box[3] - box[1]))
+    found_px, found = nearest_valid(valid, cross_pixels(box), params.max_layers)
+    if not found.all():
+        missing = [CROSS_NAMES[i] for i in np.nonzero(~found)[0]]
+        return Lifted(reason='no valid point within %d rings of the %s point(s) of box %s'
+                      % (params.max_layers, ', '.join(missing), tuple(box)))
+    pts = _apply(map_from_camera, xyz[found_px[:, 0], found_px[:, 1]])
+    camera = map_from_camera[:3, 3]
+    return thesis_from_points(*pts, camera=camera, cross_px=(dv, du),
+                              box_px=(box[3] - box[1], box[2] - box[0]), params=params)
+
+
+# ---------------------------------------------------------------- cluster estimator
+
+def depth_cluster(depths, seed_depth, gap):
+    """(lo, hi) depth range of the cluster of ``depths`` that contains ``seed_depth``;
+    clusters are separated by gaps larger than ``gap`` in the sorted depths.
+    With ``seed_depth`` None the most populated cluster is taken."""
+    s = np.sort(depths)
+    breaks = np.nonzero(np.diff(s) > gap)[0]            # cluster i ends at breaks[i]
+    starts = np.concatenate([[0], breaks + 1])
+    ends = np.concatenate([breaks, [len(s) - 1]])
+    if seed_depth is None:
+        i = int(np.argmax(ends - starts))
+    else:
+        i = int(np.searchsorted(s[ends], seed_depth))
+        i = min(i, len(starts) - 1)
+    return s[starts[i]], s[ends[i]]
+
+
+def lift_cluster(xyz, box, map_from_camera, params=LiftParams(), valid=None):
+    """Cluster estimator for one (already checked and clipped) box."""
+    if valid is None:
+        valid = valid_mask(xyz)
+    xmin, ymin, xmax, ymax = box
+    sw = int(round((xmax - xmin) * params.box_shrink))
+    sh = int(round((ymax - ymin) * params.box_shrink))
+    u0, u1, v0, v1 = xmin + sw, xmax - sw, ymin + sh, ymax - sh
+    if u1 <= u0 or v1 <= v0:
+        u0, u1, v0, v1 = xmin, xmax, ymin, ymax
+    region = xyz[v0:v1, u0:u1]
+    pts = region[valid[v0:v1, u0:u1]]
+    if len(pts) < params.min_points:
+        return Lifted(reason='only %d valid points inside box %s (need %d)'
+                      % (len(pts), tuple(box), params.min_points))
+    seed_px, found = nearest_valid(valid, np.array([box_centre(box)]), params.max_layers)
+    seed = float(xyz[seed_px[0, 0], seed_px[0, 1], 2]) if found[0] else None
+    lo, hi = depth_cluster(pts[:, 2], seed, params.cluster_gap)
+    pts = pts[(pts[:, 2] >= lo) & (pts[:, 2] <= hi)]
+    if len(pts) < params.min_points:
+        return Lifted(reason='only %d points in the depth cluster at the centre of box %s (need %d)'
+                      % (len(pts), tuple(box), params.min_points))
+    return cluster_from_points(_apply(map_from_camera, pts), map_from_camera[:3, 3], params)
+
+
+def cluster_from_points(pts, camera, params=LiftParams()):
+    """Gravity-aligned box of an object's visible points (N, 3) in the map frame."""
+    p = params.extent_percentile
+    z_lo, z_hi = np.percentile(pts[:, 2], [p, 100 - p])
+    height = z_hi - z_lo
+    xy = pts[:, :2]
+    (x_lo, y_lo), (x_hi, y_hi) = np.percentile(xy, [p, 100 - p], axis=0)
+    lying = height < max(x_hi - x_lo, y_hi - y_lo) / params.lying_factor
+    view = np.median(xy, axis=0) - camera[:2]
+    n = np.linalg.norm(view)
+    if lying or n < 1e-3:
+        # Lying objects show their top: the visible points give the footprint.
+        mid = np.array([(x_lo + x_hi) / 2, (y_lo + y_hi) / 2])
+        lx, ly = x_hi - x_lo, y_hi - y_lo
+    else:
+        # Standing objects show only their front: in the frame of the horizontal
+        # viewing direction the object is taken as at least as deep as wide.
+        view = view / n
+        across = np.array([-view[1], view[0]])
+        t = xy @ view
+        s = xy @ across
+        s_lo, s_hi = np.percentile(s, [p, 100 - p])
+        t_lo, t_hi = np.percentile(t, [p, 100 - p])
+        width = s_hi - s_lo
+        t_hi = max(t_hi, t_lo + width)
+        depth = t_hi - t_lo
+        mid = view * (t_lo + t_hi) / 2 + across * (s_lo + s_hi) / 2
+        lx = abs(across[0]) * width + abs(view[0]) * depth
+        ly = abs(across[1]) * width + abs(view[1]) * depth
+    lz = max(height, params.lying_height) if lying else height
+    centre = np.array([mid[0], mid[1], (z_lo + z_hi) / 2])
+    return Lifted(centre=centre, size=np.array([lx, ly, lz]), lying=bool(lying))
+
+
+# ---------------------------------------------------------------- both
+
+def transform_problem(map_from_camera):
+    """Text naming what is wrong with a 4x4 map <- camera matrix, or None."""
+    m = np.asarray(map_from_camera, float)
+    if m.shape != (4, 4):
+        return 'transform has shape %s, expected 4x4' % (m.shape,)
+    if not np.isfinite(m).all():
+        return 'transform contains NaN or infinite values'
+    r = m[:3, :3]
+    if not np.allclose(r @ r.T, np.eye(3), atol=1e-3):
+        return 'transform rotation is not orthonormal'
+    return None
+
+
+def lift_boxes(xyz, boxes, map_from_camera, estimator='cluster', params=LiftParams()):
+    """3D boxes of many 2D boxes.
+
+    boxes: iterable of (xmin, ymin, xmax, ymax) pixel corners (exclusive max).
+    Returns one Lifted per box (``reason`` set when dropped, ``note`` when clipped).
+    Raises ValueError for an unknown estimator or a bad transform.
+    """
+    if estimator not in ESTIMATORS:
+        raise ValueError('unknown estimator "%s" (one of: %s)' % (estimator, ', '.join(ESTIMATORS)))
+    problem = transform_problem(map_from_camera)
+    if problem:
+        raise ValueError(problem)
+    lift = lift_cluster if estimator == 'cluster' else lift_thesis
+    h, w = xyz.shape[:2]
+    valid = valid_mask(xyz)
+    results = []
+    for b in boxes:
+        box, problem, dropped = check_box(*b, width=w, height=h)
+        if dropped:
+            results.append(Lifted(reason=problem))
+            continue
+        r = lift(xyz, box, map_from_camera, params, valid)
+        r.note = problem
+        results.append(r)
+    return results
