@@ -1,0 +1,525 @@
+"""Moved and removed objects: visibility evidence per frame and an existence belief (no rospy).
+
+Two parts:
+
+1. ``classify_visibility``: for each map object, does the current organized cloud
+   say it is there (a detection matched it: positive), that it is gone (its centre
+   projects into the image and the measured depth around the projection lies
+   clearly *beyond* the object: negative), or nothing (occluded, no depth, outside
+   the image, behind the camera, or a surface at the object's depth that no
+   detection explained)?  The pinhole intrinsics are estimated from the organized
+   cloud itself (``estimate_intrinsics``), so no CameraInfo is needed.
+
+2. ``PersistenceBelief``: the persistence filter of D. M. Rosen, J. Mason and
+   J. J. Leonard, "Towards Lifelong Feature-Based Mapping in Semi-Static
+   Environments", ICRA 2016, derived from its model:
+
+   - the object exists from its creation (time 0) until an unknown survival
+     time T with prior survival function S(t) = P(T > t);
+   - an observation y_i at time t_i is a detection (True) or free space (False),
+     with P(y=False | exists) = P_M (missed detection) and
+     P(y=True | gone) = P_F (false alarm);
+   - given T in [t_i, t_{i+1}), the observations 1..i saw it existing and
+     i+1..N saw it gone, so
+       p(Y_{1:N}) = sum_{i=0}^{N} [prod_{j<=i} p(y_j|1)] [prod_{j>i} p(y_j|0)]
+                    * (S(t_i) - S(t_{i+1})),  t_0 = 0, t_{N+1} = inf,
+     and for t >= t_N the posterior is
+       P(T > t | Y_{1:N}) = [prod_{j<=N} p(y_j|1)] S(t) / p(Y_{1:N}).
+   - Recursion (constant time per observation): with
+       E_N = prod_{j<=N} p(y_j|1)         (likelihood "still there at t_N")
+       L_N = sum_{i<N} [...] (S(t_i) - S(t_{i+1}))  (the terms with T < t_N)
+     one has  L_{N+1} = p(y_{N+1}|0) (L_N + E_N (S(t_N) - S(t_{N+1}))),
+              E_{N+1} = p(y_{N+1}|1) E_N,   p(Y_{1:N}) = L_N + E_N S(t_N).
+   Everything is kept in log space, so thousands of observations do not underflow.
+"""
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from yolo_store.transforms import apply
+
+
+class EvidenceError(ValueError):
+    """Inputs to the visibility classification that cannot be used; the text says why."""
+
+
+class PersistenceError(ValueError):
+    """Bad persistence-filter parameters or observations; the text says why."""
+
+
+# ---------------------------------------------------------------------------
+# Intrinsics from the organized cloud
+# ---------------------------------------------------------------------------
+
+@dataclass
+class Intrinsics:
+    """Pinhole intrinsics of an image of size width x height (pixels)."""
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    rms_px: float = 0.0  # fit residual when estimated from a cloud
+
+    def project(self, points_cam):
+        """(u, v, z) of (N, 3) camera-frame points; u, v are NaN where z <= 0."""
+        p = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
+        z = p[:, 2]
+        with np.errstate(divide='ignore', invalid='ignore'):
+            ok = z > 0
+            u = np.where(ok, self.fx * p[:, 0] / z + self.cx, np.nan)
+            v = np.where(ok, self.fy * p[:, 1] / z + self.cy, np.nan)
+        return u, v, z
+
+
+def _fit_line(a, b):
+    """Least squares b = k a + c; returns (k, c, rms residual)."""
+    am, bm = a.mean(), b.mean()
+    da = a - am
+    var = float(np.dot(da, da))
+    if var <= 0:
+        return None
+    k = float(np.dot(da, b - bm)) / var
+    c = float(bm - k * am)
+    r = b - (k * a + c)
+    return k, c, float(np.sqrt(np.mean(r * r)))
+
+
+def estimate_intrinsics(xyz, stride=4, min_points=200, max_rms_px=2.0):
+    """Pinhole intrinsics of an organized cloud (H, W, 3) in its optical frame.
+
+    Each valid point (finite, z > 0) at pixel (u, v) satisfies u = fx x/z + cx and
+    v = fy y/z + cy; two vectorized least-squares lines over every ``stride``-th
+    pixel give fx, cx and fy, cy.  Raises EvidenceError when there are too few
+    points or the cloud is not a pinhole projection in its own frame (e.g. a
+    cloud already transformed to a body frame).
+    """
+    xyz = np.asarray(xyz)
+    if xyz.ndim != 3 or xyz.shape[2] != 3:
+        raise EvidenceError('organized cloud must have shape (H, W, 3), got %s' % (xyz.shape,))
+    h, w = xyz.shape[:2]
+    stride = max(1, int(stride))
+    sub = xyz[::stride, ::stride].astype(np.float64)
+    vv, uu = np.mgrid[0:h:stride, 0:w:stride]
+    z = sub[..., 2]
+    ok = np.isfinite(sub).all(axis=2) & (z > 1e-6)
+    n = int(ok.sum())
+    if n < min_points:
+        raise EvidenceError('cannot estimate camera intrinsics: only %d valid points in the '
+                            'cloud (need %d)' % (n, min_points))
+    zx = sub[..., 0][ok] / z[ok]
+    zy = sub[..., 1][ok] / z[ok]
+    fit_u = _fit_line(zx, uu[ok].astype(np.float64))
+    fit_v = _fit_line(zy, vv[ok].astype(np.float64))
+    if fit_u is None or fit_v is None:
+        raise EvidenceError('cannot estimate camera intrinsics: the valid points do not '
+                            'spread over the image')
+    fx, cx, ru = fit_u
+    fy, cy, rv = fit_v
+    rms = math.hypot(ru, rv)
+    if not (fx > 0 and fy > 0) or rms > max_rms_px:
+        raise EvidenceError('cloud is not a pinhole projection in its own frame (fx %.1f, '
+                            'fy %.1f, residual %.1f px > %.1f px): use the camera optical '
+                            'frame or give the intrinsics' % (fx, fy, rms, max_rms_px))
+    return Intrinsics(fx, fy, cx, cy, w, h, rms)
+
+
+# ---------------------------------------------------------------------------
+# Visibility evidence
+# ---------------------------------------------------------------------------
+
+POSITIVE, NONE, NEGATIVE = 1, 0, -1
+
+# Why an object got its evidence (one string per object).
+MATCHED = 'matched'      # a detection in this frame matched it
+FREE = 'free'            # depth clearly beyond the object: free space where it should be
+OCCLUDED = 'occluded'    # something in front of it
+NO_DEPTH = 'no_depth'    # too few valid depth pixels around its projection
+OUTSIDE = 'outside'      # centre projects outside the image
+BEHIND = 'behind'        # centre behind (or too close to) the camera
+SURFACE = 'surface'      # a surface at its depth but no detection: cannot tell
+
+
+@dataclass
+class EvidenceParams:
+    """Parameters of the visibility classification (config keys ``evidence/*``)."""
+    margin: float = 0.1               # m beyond the object's far side that counts as "clearly beyond"
+    size_factor: float = 1.0          # times the object's half extent along the viewing ray
+    window_fraction: float = 0.5      # depth window half width / projected half size of the object
+    window_min_px: int = 2
+    window_max_px: int = 15
+    min_valid_fraction: float = 0.3   # below: no_depth
+    free_fraction: float = 0.6        # share of valid pixels beyond needed for negative evidence
+    occluded_fraction: float = 0.3    # share of valid pixels in front that makes it occluded
+    min_range: float = 0.1            # m; closer centres count as behind the camera
+    border_px: int = 0                # centres this close to the image border count as outside
+
+    def check(self):
+        bad = []
+        for name in ('margin', 'size_factor', 'window_fraction', 'min_range'):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                bad.append('%s = %r (must be finite and >= 0)' % (name, v))
+        for name in ('min_valid_fraction', 'free_fraction', 'occluded_fraction'):
+            v = getattr(self, name)
+            if not (0 <= v <= 1):
+                bad.append('%s = %r (must be in [0, 1])' % (name, v))
+        if self.window_min_px < 0 or self.window_max_px < self.window_min_px:
+            bad.append('window_min_px %r / window_max_px %r (need 0 <= min <= max)'
+                       % (self.window_min_px, self.window_max_px))
+        if bad:
+            raise EvidenceError('bad evidence parameters: ' + '; '.join(bad))
+        return self
+
+    @classmethod
+    def from_dict(cls, d):
+        """Parameters from a dict (e.g. the ``evidence`` ROS parameter); unknown keys are errors."""
+        d = dict(d or {})
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise EvidenceError('unknown evidence parameter(s): %s (known: %s)'
+                                % (', '.join(unknown), ', '.join(sorted(known))))
+        return cls(**d).check()
+
+
+@dataclass
+class Visibility:
+    """Per-object result of ``classify_visibility`` (arrays of length N)."""
+    evidence: np.ndarray        # int8: POSITIVE 1, NONE 0, NEGATIVE -1
+    reason: list                # one of MATCHED, FREE, OCCLUDED, NO_DEPTH, OUTSIDE, BEHIND, SURFACE
+    expected_depth: np.ndarray  # object centre depth z in the camera frame (m)
+    measured_depth: np.ndarray  # median measured depth in its window (NaN if none)
+    u: np.ndarray               # projected pixel column (NaN if behind)
+    v: np.ndarray               # projected pixel row
+
+    def observations(self):
+        """(index, bool) for each object with evidence: True = seen, False = seen gone."""
+        return [(int(i), bool(self.evidence[i] > 0)) for i in np.flatnonzero(self.evidence)]
+
+
+def _matched_mask(matched, n):
+    if matched is None:
+        return np.zeros(n, bool)
+    m = np.asarray(matched)
+    if m.dtype == bool:
+        if m.shape != (n,):
+            raise EvidenceError('matched mask has shape %s, expected (%d,)' % (m.shape, n))
+        return m.copy()
+    idx = m.astype(np.int64).ravel() if m.size else np.zeros(0, np.int64)
+    if idx.size and (idx.min() < 0 or idx.max() >= n):
+        raise EvidenceError('matched index out of range 0..%d: %s' % (n - 1, idx.tolist()))
+    mask = np.zeros(n, bool)
+    mask[idx] = True
+    return mask
+
+
+def classify_visibility(centres, sizes, xyz, map_from_camera, matched=None,
+                        intrinsics=None, params=None):
+    """Evidence for each map object from one organized cloud.
+
+    centres, sizes: (N, 3) object centres and extents in the map frame.
+    xyz: organized cloud (H, W, 3) in the camera frame, NaN = no point.
+    map_from_camera: 4x4 pose of the camera in the map at the cloud's stamp.
+    matched: indices (or a boolean mask) of the objects a detection of this frame
+        matched; they get positive evidence wherever they are.
+    intrinsics: ``Intrinsics`` of the cloud; estimated from ``xyz`` when None.
+
+    An unmatched object whose centre projects inside the image gets negative
+    evidence when at least ``free_fraction`` of the valid depths in a window
+    around its projection lie beyond  z_obj + size_factor * r + margin, r being
+    the object's half extent along the viewing ray (its far side); it is occluded
+    when ``occluded_fraction`` of them lie in front of  z_obj - r - margin.
+    """
+    p = EvidenceParams() if params is None else params
+    centres = np.asarray(centres, dtype=np.float64)
+    sizes = np.asarray(sizes, dtype=np.float64)
+    if centres.size == 0 and sizes.size == 0:
+        centres = sizes = np.zeros((0, 3))
+    if centres.ndim != 2 or centres.shape[1] != 3 or sizes.shape != centres.shape:
+        raise EvidenceError('centres %s and sizes %s must both be (N, 3): one size per object'
+                            % (centres.shape, sizes.shape))
+    if not (np.isfinite(centres).all() and np.isfinite(sizes).all()):
+        raise EvidenceError('object centres and sizes must be finite')
+    n = len(centres)
+    xyz = np.asarray(xyz)
+    if xyz.ndim != 3 or xyz.shape[2] != 3:
+        raise EvidenceError('organized cloud must have shape (H, W, 3), got %s' % (xyz.shape,))
+    m = np.asarray(map_from_camera, dtype=np.float64)
+    if m.shape != (4, 4) or not np.isfinite(m).all():
+        raise EvidenceError('map_from_camera must be a finite 4x4 matrix')
+    mask = _matched_mask(matched, n)
+    h, w = xyz.shape[:2]
+    if intrinsics is None:
+        intrinsics = estimate_intrinsics(xyz)
+    elif (intrinsics.width, intrinsics.height) != (w, h):
+        raise EvidenceError('intrinsics are for %dx%d images, the cloud is %dx%d'
+                            % (intrinsics.width, intrinsics.height, w, h))
+
+    evidence = np.zeros(n, np.int8)
+    reason = [SURFACE] * n
+    measured = np.full(n, np.nan)
+    if n == 0:
+        return Visibility(evidence, reason, np.zeros(0), measured, np.zeros(0), np.zeros(0))
+
+    camera_from_map = np.linalg.inv(m)
+    cam = apply(camera_from_map, centres)
+    rot = camera_from_map[:3, :3]
+    u, v, z = intrinsics.project(cam)
+    # Half extent of the axis-aligned (map frame) box along the viewing ray: its far side.
+    with np.errstate(invalid='ignore', divide='ignore'):
+        ray_map = (cam / np.linalg.norm(cam, axis=1, keepdims=True)) @ rot
+    half_ray = 0.5 * np.abs(ray_map * sizes).sum(axis=1)
+    half_img = 0.5 * sizes.max(axis=1)
+    depth = xyz[..., 2]
+
+    for i in range(n):
+        if mask[i]:
+            evidence[i], reason[i] = POSITIVE, MATCHED
+            continue
+        if not (z[i] > p.min_range):
+            reason[i] = BEHIND
+            continue
+        ui, vi = u[i], v[i]
+        b = p.border_px
+        if not (b - 0.5 <= ui < w - 0.5 - b and b - 0.5 <= vi < h - 0.5 - b):
+            reason[i] = OUTSIDE
+            continue
+        c, r = int(round(ui)), int(round(vi))
+        proj_half = intrinsics.fx * half_img[i] / z[i]
+        k = int(np.clip(round(p.window_fraction * proj_half), p.window_min_px, p.window_max_px))
+        win = depth[max(0, r - k):r + k + 1, max(0, c - k):c + k + 1]
+        vals = win[np.isfinite(win) & (win > 0)]
+        if vals.size < max(1, p.min_valid_fraction * win.size):
+            reason[i] = NO_DEPTH
+            continue
+        measured[i] = float(np.median(vals))
+        far = z[i] + p.size_factor * half_ray[i] + p.margin
+        near = z[i] - half_ray[i] - p.margin
+        if np.count_nonzero(vals < near) >= p.occluded_fraction * vals.size:
+            reason[i] = OCCLUDED
+        elif np.count_nonzero(vals > far) >= p.free_fraction * vals.size:
+            evidence[i], reason[i] = NEGATIVE, FREE
+    return Visibility(evidence, reason, z, measured, u, v)
+
+
+# ---------------------------------------------------------------------------
+# Survival-time priors
+# ---------------------------------------------------------------------------
+
+class ExponentialSurvival:
+    """S(t) = exp(-t / mean_s): a constant removal rate, expected lifetime ``mean_s`` seconds."""
+    kind = 'exponential'
+
+    def __init__(self, mean_s):
+        if not (np.isfinite(mean_s) and mean_s > 0):
+            raise PersistenceError('survival mean_s = %r: must be a positive number of seconds' % (mean_s,))
+        self.mean_s = float(mean_s)
+
+    def log_survival(self, t):
+        return -max(t, 0.0) / self.mean_s
+
+    def to_dict(self):
+        return {'kind': self.kind, 'mean_s': self.mean_s}
+
+
+class WeibullSurvival:
+    """S(t) = exp(-(t / scale_s) ** shape): shape < 1 = objects that survived long tend to stay."""
+    kind = 'weibull'
+
+    def __init__(self, scale_s, shape):
+        if not (np.isfinite(scale_s) and scale_s > 0 and np.isfinite(shape) and shape > 0):
+            raise PersistenceError('weibull survival scale_s = %r, shape = %r: both must be positive'
+                                   % (scale_s, shape))
+        self.scale_s, self.shape = float(scale_s), float(shape)
+
+    def log_survival(self, t):
+        return -(max(t, 0.0) / self.scale_s) ** self.shape
+
+    def to_dict(self):
+        return {'kind': self.kind, 'scale_s': self.scale_s, 'shape': self.shape}
+
+
+def survival_from_dict(d):
+    """A survival prior from its dict (``{'kind': 'exponential', 'mean_s': ...}`` or weibull)."""
+    d = dict(d or {})
+    kind = d.pop('kind', 'exponential')
+    try:
+        if kind == 'exponential':
+            return ExponentialSurvival(**d)
+        if kind == 'weibull':
+            return WeibullSurvival(**d)
+    except TypeError as e:
+        raise PersistenceError('bad %s survival parameters %s: %s' % (kind, d, e))
+    raise PersistenceError('unknown survival prior kind %r (known: exponential, weibull)' % (kind,))
+
+
+def _log_sub_exp(a, b):
+    """log(exp(a) - exp(b)) for a >= b; -inf when equal."""
+    if b == -math.inf or a == math.inf:
+        return a
+    if b >= a:
+        return -math.inf
+    return a + math.log1p(-math.exp(b - a))
+
+
+def _log_add_exp(a, b):
+    if a == -math.inf:
+        return b
+    if b == -math.inf:
+        return a
+    hi, lo = (a, b) if a >= b else (b, a)
+    return hi + math.log1p(math.exp(lo - hi))
+
+
+# ---------------------------------------------------------------------------
+# Persistence filter
+# ---------------------------------------------------------------------------
+
+class PersistenceBelief:
+    """Posterior probability that one map object still exists (Rosen et al., ICRA 2016).
+
+    t0 is the object's creation time (absolute seconds, e.g. its first_seen); the
+    survival prior is on the time since then.  ``update(True, t)`` for a
+    detection, ``update(False, t)`` for free space where it should be; times must
+    not decrease.  ``probability(t)`` for any t >= the last observation.
+    """
+
+    def __init__(self, t0, p_miss=0.1, p_false=0.05, survival=None):
+        for name, val in (('p_miss', p_miss), ('p_false', p_false)):
+            if not (0 < val < 1):
+                raise PersistenceError('%s = %r: must be in (0, 1)' % (name, val))
+        if p_miss + p_false >= 1:
+            raise PersistenceError('p_miss + p_false = %.3f >= 1: observations would carry no '
+                                   'information (or the inverse)' % (p_miss + p_false))
+        if not np.isfinite(t0):
+            raise PersistenceError('t0 = %r: must be a finite time' % (t0,))
+        self.t0 = float(t0)
+        self.p_miss, self.p_false = float(p_miss), float(p_false)
+        self.survival = survival if survival is not None else ExponentialSurvival(3600.0)
+        self.t_last = self.t0       # time of the last observation (t_N), t_0 = creation
+        self.log_exists = 0.0       # log E_N = log prod p(y_j | exists)
+        self.log_gone = -math.inf   # log L_N: the terms with T < t_N
+        self.n = 0                  # number of observations
+
+    # log p(y | exists), log p(y | gone)
+    def _log_lik(self, y):
+        if y:
+            return math.log1p(-self.p_miss), math.log(self.p_false)
+        return math.log(self.p_miss), math.log1p(-self.p_false)
+
+    def _check_time(self, t):
+        if not np.isfinite(t):
+            raise PersistenceError('observation time %r is not finite' % (t,))
+        if t < self.t_last:
+            raise PersistenceError('time %.6f is before the last observation %.6f: observations '
+                                   'must come in time order' % (t, self.t_last))
+
+    def update(self, observation, t):
+        """Add one observation (True = detected, False = seen gone) at absolute time t."""
+        t = float(t)
+        self._check_time(t)
+        le, lg = self._log_lik(bool(observation))
+        s_prev = self.survival.log_survival(self.t_last - self.t0)
+        s_now = self.survival.log_survival(t - self.t0)
+        # Mass of "it vanished between the previous and this observation".
+        vanished = self.log_exists + _log_sub_exp(s_prev, s_now)
+        self.log_gone = lg + _log_add_exp(self.log_gone, vanished)
+        self.log_exists += le
+        self.t_last = t
+        self.n += 1
+        return self
+
+    def log_evidence(self):
+        """log p(Y_{1:N}), the marginal likelihood of the observation history."""
+        s_last = self.survival.log_survival(self.t_last - self.t0)
+        return _log_add_exp(self.log_gone, self.log_exists + s_last)
+
+    def probability(self, t=None):
+        """P(object still exists at t | observations); t defaults to the last observation."""
+        t = self.t_last if t is None else float(t)
+        self._check_time(t)
+        log_num = self.log_exists + self.survival.log_survival(t - self.t0)
+        return float(math.exp(log_num - self.log_evidence()))
+
+    def to_dict(self):
+        """Plain dict for the ``objects`` collection (no infinities)."""
+        return {'t0': self.t0, 'p_miss': self.p_miss, 'p_false': self.p_false,
+                'survival': self.survival.to_dict(), 't_last': self.t_last,
+                'log_exists': self.log_exists,
+                'log_gone': None if self.log_gone == -math.inf else self.log_gone,
+                'n': self.n}
+
+    @classmethod
+    def from_dict(cls, d):
+        try:
+            b = cls(d['t0'], d['p_miss'], d['p_false'], survival_from_dict(d['survival']))
+            b.t_last = float(d['t_last'])
+            b.log_exists = float(d['log_exists'])
+            b.log_gone = -math.inf if d.get('log_gone') is None else float(d['log_gone'])
+            b.n = int(d['n'])
+        except KeyError as e:
+            raise PersistenceError('persistence belief document lacks %s' % e)
+        return b
+
+    def __repr__(self):
+        return ('PersistenceBelief(n=%d, t_last=%.3f, p=%.4f)'
+                % (self.n, self.t_last, self.probability()))
+
+
+@dataclass
+class PersistenceParams:
+    """Filter parameters (config keys ``persistence/*``)."""
+    p_miss: float = 0.1            # P(free space seen | object there)
+    p_false: float = 0.05          # P(detection matched | object gone)
+    survival_kind: str = 'exponential'
+    survival_mean_s: float = 3600.0   # exponential: expected lifetime of an object in place
+    survival_shape: float = 1.0       # weibull shape (scale = survival_mean_s)
+    removal_threshold: float = 0.1    # below after negative evidence: the object leaves the map
+
+    def survival(self):
+        if self.survival_kind == 'exponential':
+            return ExponentialSurvival(self.survival_mean_s)
+        if self.survival_kind == 'weibull':
+            return WeibullSurvival(self.survival_mean_s, self.survival_shape)
+        raise PersistenceError('unknown survival_kind %r (known: exponential, weibull)'
+                               % (self.survival_kind,))
+
+    def new_belief(self, t0):
+        """The belief of an object created (first detected) at t0, with that detection."""
+        if not (0 < self.removal_threshold < 1):
+            raise PersistenceError('removal_threshold = %r: must be in (0, 1)' % (self.removal_threshold,))
+        return PersistenceBelief(t0, self.p_miss, self.p_false, self.survival()).update(True, t0)
+
+    @classmethod
+    def from_dict(cls, d):
+        d = dict(d or {})
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise PersistenceError('unknown persistence parameter(s): %s (known: %s)'
+                                   % (', '.join(unknown), ', '.join(sorted(known))))
+        p = cls(**d)
+        p.new_belief(0.0)  # validates every value
+        return p
+
+
+def apply_evidence(beliefs, visibility, t, removal_threshold):
+    """Update the beliefs (list aligned with the objects of ``visibility``) at time t.
+
+    Returns the indices of the objects whose belief fell below ``removal_threshold``
+    after negative evidence in this frame: they leave the map.  Objects without
+    evidence are untouched (their belief is only re-evaluated when seen again), so
+    a part of the room not looked at for a day is not emptied by the prior alone.
+    """
+    removed = []
+    for i, seen in visibility.observations():
+        b = beliefs[i]
+        if t < b.t_last:  # an out-of-order cloud: its evidence is stale for this object
+            continue
+        b.update(seen, t)
+        if not seen and b.probability(t) < removal_threshold:
+            removed.append(i)
+    return removed

@@ -1,0 +1,358 @@
+"""Visibility evidence and the persistence filter on rendered table-top scenes."""
+import math
+
+import numpy as np
+import pytest
+
+from yolo_store.persistence import (
+    BEHIND, FREE, MATCHED, NEGATIVE, NO_DEPTH, NONE, OCCLUDED, OUTSIDE, POSITIVE, SURFACE,
+    EvidenceError, EvidenceParams, ExponentialSurvival, Intrinsics, PersistenceBelief,
+    PersistenceError, PersistenceParams, WeibullSurvival, apply_evidence,
+    classify_visibility, estimate_intrinsics, survival_from_dict)
+
+W, H = 640, 480
+FX, FY, CX, CY = 525.0, 525.0, 319.5, 239.5
+TABLE_Z = 0.75
+
+
+# ---------------------------------------------------------------------------
+# A ray-cast RGB-D camera over a table with boxes on it
+# ---------------------------------------------------------------------------
+
+def camera_pose(position=(0.0, 0.0, 1.2), tilt_deg=15.0, yaw_deg=0.0):
+    """map <- camera optical frame (x right, y down, z forward), looking along +x, tilted down."""
+    t, a = math.radians(tilt_deg), math.radians(yaw_deg)
+    forward = np.array([math.cos(t) * math.cos(a), math.cos(t) * math.sin(a), -math.sin(t)])
+    right = np.array([math.sin(a), -math.cos(a), 0.0])
+    down = np.cross(forward, right)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = right, down, forward, position
+    return m
+
+
+def box_on_table(x, y, size):
+    size = np.asarray(size, float)
+    return np.array([x, y, TABLE_Z + size[2] / 2]), size
+
+
+def render(map_from_camera, boxes, table=((0.4, 2.6), (-1.2, 1.2)), wall_x=3.5):
+    """Organized cloud (H, W, 3) in the camera frame of a table plane, a wall and boxes.
+
+    boxes: list of (centre, size), axis-aligned in the map frame.  Pixels that hit
+    nothing (beyond the wall's extent) are NaN, as a real sensor's missing depth.
+    """
+    vv, uu = np.mgrid[0:H, 0:W].astype(np.float64)
+    rays_cam = np.stack([(uu - CX) / FX, (vv - CY) / FY, np.ones_like(uu)], axis=-1)  # z = 1
+    rot, origin = map_from_camera[:3, :3], map_from_camera[:3, 3]
+    d = rays_cam @ rot.T
+    best = np.full((H, W), np.inf)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        # table top (horizontal) inside its rectangle
+        s = (TABLE_Z - origin[2]) / d[..., 2]
+        px, py = origin[0] + s * d[..., 0], origin[1] + s * d[..., 1]
+        ok = (s > 0) & (px >= table[0][0]) & (px <= table[0][1]) & (py >= table[1][0]) & (py <= table[1][1])
+        best = np.where(ok & (s < best), s, best)
+        # floor and wall
+        s = (0.0 - origin[2]) / d[..., 2]
+        best = np.where((s > 0) & (s < best), s, best)
+        s = (wall_x - origin[0]) / d[..., 0]
+        pz = origin[2] + s * d[..., 2]
+        best = np.where((s > 0) & (pz < 2.5) & (s < best), s, best)
+        for centre, size in boxes:
+            lo, hi = np.asarray(centre) - np.asarray(size) / 2, np.asarray(centre) + np.asarray(size) / 2
+            t1 = (lo - origin) / d
+            t2 = (hi - origin) / d
+            tnear = np.nanmax(np.minimum(t1, t2), axis=-1)
+            tfar = np.nanmin(np.maximum(t1, t2), axis=-1)
+            hit = (tnear <= tfar) & (tnear > 0)
+            best = np.where(hit & (tnear < best), tnear, best)
+    best[~np.isfinite(best)] = np.nan
+    return (rays_cam * best[..., None]).astype(np.float32)  # depth z = s since ray z = 1
+
+
+CUP = box_on_table(1.8, 0.0, (0.08, 0.08, 0.12))
+BOTTLE = box_on_table(1.8, 0.45, (0.07, 0.07, 0.25))
+VASE = box_on_table(1.9, -0.45, (0.12, 0.12, 0.2))
+# A cereal box on the table between the camera and the vase.
+OCCLUDER = box_on_table(1.1, -0.45 * 1.1 / 1.9, (0.1, 0.25, 0.35))
+
+
+def arrays(objs):
+    return np.array([c for c, _ in objs]), np.array([s for _, s in objs])
+
+
+# ---------------------------------------------------------------------------
+# Intrinsics
+# ---------------------------------------------------------------------------
+
+def test_intrinsics_estimated_from_the_cloud():
+    xyz = render(camera_pose(), [CUP, BOTTLE])
+    k = estimate_intrinsics(xyz)
+    assert (k.width, k.height) == (W, H)
+    assert k.fx == pytest.approx(FX, rel=1e-4) and k.fy == pytest.approx(FY, rel=1e-4)
+    assert k.cx == pytest.approx(CX, abs=0.05) and k.cy == pytest.approx(CY, abs=0.05)
+    assert k.rms_px < 0.01
+
+
+def test_intrinsics_rejects_non_pinhole_and_empty_clouds():
+    xyz = render(camera_pose(), [CUP])
+    with pytest.raises(EvidenceError, match='only 0 valid points'):
+        estimate_intrinsics(np.full((H, W, 3), np.nan, np.float32))
+    # The same points expressed in the map frame are not a projection in that frame.
+    m = camera_pose()
+    in_map = (xyz.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3]).reshape(H, W, 3)
+    with pytest.raises(EvidenceError, match='not a pinhole projection'):
+        estimate_intrinsics(in_map)
+    with pytest.raises(EvidenceError, match=r'shape \(H, W, 3\)'):
+        estimate_intrinsics(xyz.reshape(-1, 3))
+
+
+# ---------------------------------------------------------------------------
+# Evidence classification on constructed scenes
+# ---------------------------------------------------------------------------
+
+def test_present_matched_object_is_positive_and_unmatched_present_is_no_evidence():
+    pose = camera_pose()
+    centres, sizes = arrays([CUP, BOTTLE])
+    vis = classify_visibility(centres, sizes, render(pose, [CUP, BOTTLE]), pose, matched=[0])
+    assert vis.evidence.tolist() == [POSITIVE, NONE]
+    assert vis.reason == [MATCHED, SURFACE]
+    # The bottle's measured depth is its front face: in front of its centre by about half its depth.
+    assert vis.measured_depth[1] == pytest.approx(vis.expected_depth[1] - 0.035, abs=0.01)
+
+
+def test_removed_object_is_negative():
+    pose = camera_pose()
+    centres, sizes = arrays([CUP, BOTTLE])
+    vis = classify_visibility(centres, sizes, render(pose, [BOTTLE]), pose, matched=[1])
+    assert vis.evidence.tolist() == [NEGATIVE, POSITIVE]
+    assert vis.reason == [FREE, MATCHED]
+    # The table behind where the cup stood is well beyond it.
+    assert vis.measured_depth[0] > vis.expected_depth[0] + 0.2
+
+
+def test_removed_object_with_map_position_error_is_still_negative():
+    pose = camera_pose()
+    centres, sizes = arrays([CUP])
+    centres = centres + [0.03, -0.02, 0.01]  # fused positions are off by a few cm
+    vis = classify_visibility(centres, sizes, render(pose, []), pose)
+    assert vis.reason == [FREE]
+
+
+def test_occluded_object_gets_no_evidence_present_or_removed():
+    pose = camera_pose()
+    centres, sizes = arrays([VASE])
+    vis = classify_visibility(centres, sizes, render(pose, [VASE, OCCLUDER]), pose)
+    assert vis.evidence.tolist() == [NONE] and vis.reason == [OCCLUDED]
+    assert vis.measured_depth[0] < vis.expected_depth[0] - 0.5
+    # Removed behind the occluder: the camera cannot know.
+    vis = classify_visibility(centres, sizes, render(pose, [OCCLUDER]), pose)
+    assert vis.reason == [OCCLUDED]
+    # Without the occluder the vase is visible again (no detection: surface only).
+    vis = classify_visibility(centres, sizes, render(pose, [VASE]), pose)
+    assert vis.reason == [SURFACE]
+
+
+def test_missing_depth_outside_and_behind_give_no_evidence():
+    pose = camera_pose()
+    xyz = render(pose, [])
+    centres, sizes = arrays([CUP])
+    holed = xyz.copy()
+    vis = classify_visibility(centres, sizes, xyz, pose)
+    u, v = int(round(vis.u[0])), int(round(vis.v[0]))
+    holed[v - 30:v + 31, u - 30:u + 31] = np.nan  # e.g. a black or shiny surface
+    vis = classify_visibility(centres, sizes, holed, pose)
+    assert vis.reason == [NO_DEPTH] and vis.evidence.tolist() == [NONE]
+    # Turned 90 degrees away: the cup is outside the image; behind when turned around.
+    left = camera_pose(yaw_deg=90)
+    back = camera_pose(yaw_deg=180)
+    vis = classify_visibility(centres, sizes, render(left, []), left)
+    assert vis.reason == [OUTSIDE]
+    vis = classify_visibility(centres, sizes, render(back, []), back)
+    assert vis.reason == [BEHIND]
+    # A matched object is positive even where the depth test could not see it.
+    vis = classify_visibility(centres, sizes, render(back, []), back, matched=np.array([True]))
+    assert vis.reason == [MATCHED]
+
+
+def test_given_intrinsics_equal_estimated_ones():
+    pose = camera_pose()
+    centres, sizes = arrays([CUP, BOTTLE, VASE])
+    xyz = render(pose, [BOTTLE, VASE, OCCLUDER])
+    k = Intrinsics(FX, FY, CX, CY, W, H)
+    a = classify_visibility(centres, sizes, xyz, pose, intrinsics=k)
+    b = classify_visibility(centres, sizes, xyz, pose)
+    assert a.reason == b.reason == [FREE, SURFACE, OCCLUDED]
+    np.testing.assert_allclose(a.u, b.u, atol=0.05)
+
+
+def test_bad_evidence_input_is_named():
+    pose = camera_pose()
+    xyz = render(pose, [])
+    centres, sizes = arrays([CUP])
+    with pytest.raises(EvidenceError, match='one size per object'):
+        classify_visibility(centres, sizes[:, :2], xyz, pose)
+    with pytest.raises(EvidenceError, match='4x4'):
+        classify_visibility(centres, sizes, xyz, np.eye(3))
+    with pytest.raises(EvidenceError, match='out of range'):
+        classify_visibility(centres, sizes, xyz, pose, matched=[3])
+    with pytest.raises(EvidenceError, match='intrinsics are for 320x240'):
+        classify_visibility(centres, sizes, xyz, pose, intrinsics=Intrinsics(FX, FY, CX, CY, 320, 240))
+    with pytest.raises(EvidenceError, match='unknown evidence parameter.*marginn'):
+        EvidenceParams.from_dict({'marginn': 0.1})
+    with pytest.raises(EvidenceError, match='margin'):
+        EvidenceParams.from_dict({'margin': -1})
+    empty = classify_visibility(np.zeros((0, 3)), np.zeros((0, 3)), xyz, pose)
+    assert empty.evidence.shape == (0,) and empty.observations() == []
+
+
+# ---------------------------------------------------------------------------
+# Persistence filter: hand-computed numbers and an independent batch formula
+# ---------------------------------------------------------------------------
+
+def batch_posterior(obs, times, t, p_miss, p_false, survival):
+    """P(T > t | Y) straight from the sum over survival intervals (no recursion)."""
+    def lik(y, exists):
+        if exists:
+            return 1 - p_miss if y else p_miss
+        return p_false if y else 1 - p_false
+    bounds = [0.0] + list(times) + [math.inf]
+    total = 0.0
+    for i in range(len(obs) + 1):  # T in [bounds[i], bounds[i+1])
+        prob = np.prod([lik(y, j < i) for j, y in enumerate(obs)])
+        total += prob * (survival(bounds[i]) - survival(bounds[i + 1]))
+    exists = np.prod([lik(y, True) for y in obs]) * survival(t)
+    return exists / total
+
+
+def test_filter_hand_computed_two_observations():
+    # p_miss 0.1, p_false 0.05, exponential prior with mean 10 s; seen at 0, gone at 1.
+    b = PersistenceBelief(0.0, 0.1, 0.05, ExponentialSurvival(10.0)).update(True, 0.0)
+    assert b.probability() == pytest.approx(1.0)
+    b.update(False, 1.0)
+    # E = 0.9 * 0.1 = 0.09; L = 0.95 * 0.9 * (1 - e^-0.1) = 0.0813640;
+    # p(Y) = L + E e^-0.1 = 0.0813640 + 0.0814353; P = 0.0814353 / 0.1627994 = 0.500219
+    assert b.probability() == pytest.approx(0.500219, abs=1e-6)
+    assert math.exp(b.log_evidence()) == pytest.approx(0.1627994, abs=1e-7)
+    # Later without observations only the prior acts: P(t) = E S(t) / p(Y).
+    assert b.probability(11.0) == pytest.approx(0.09 * math.exp(-1.1) / 0.1627994, abs=1e-6)
+
+
+def test_filter_hand_computed_single_negative_from_creation():
+    # Created at 5 s (t0) without a first detection, then free space at 7 s; mean 2 s.
+    b = PersistenceBelief(5.0, 0.2, 0.1, ExponentialSurvival(2.0)).update(False, 7.0)
+    # E = 0.2; L = 0.9 (1 - e^-1) = 0.5689085; P = 0.0735759 / (0.5689085 + 0.0735759) = 0.114518
+    assert b.probability() == pytest.approx(0.114518, abs=1e-6)
+
+
+@pytest.mark.parametrize('survival', [ExponentialSurvival(30.0), WeibullSurvival(40.0, 0.6)])
+def test_filter_recursion_equals_batch_formula(survival):
+    rng = np.random.default_rng(3)
+    times = np.cumsum(rng.uniform(0.1, 5.0, 25))
+    obs = list(rng.random(25) < 0.6)
+    b = PersistenceBelief(0.0, 0.15, 0.08, survival)
+    s = lambda t: math.exp(survival.log_survival(t)) if t != math.inf else 0.0  # noqa: E731
+    for k, (y, t) in enumerate(zip(obs, times)):
+        b.update(y, t)
+        want = batch_posterior(obs[:k + 1], times[:k + 1], t + 1.0, 0.15, 0.08, s)
+        assert b.probability(t + 1.0) == pytest.approx(want, rel=1e-9, abs=1e-15)
+
+
+def test_filter_long_histories_do_not_underflow_and_serialize():
+    p = PersistenceParams(survival_mean_s=3600.0)
+    b = p.new_belief(1000.0)
+    for k in range(5000):  # 10 Hz for more than 8 minutes
+        b.update(True, 1000.0 + 0.1 * k)
+    assert b.probability() > 0.99
+    d = b.to_dict()
+    assert d['log_gone'] is not None and d['n'] == 5001
+    c = PersistenceBelief.from_dict(d)
+    assert c.probability(2000.0) == b.probability(2000.0)
+    fresh = PersistenceBelief.from_dict(PersistenceBelief(0.0).to_dict())
+    assert fresh.to_dict()['log_gone'] is None and fresh.probability() == 1.0
+    assert survival_from_dict({'kind': 'weibull', 'scale_s': 5, 'shape': 2}).log_survival(5) == -1.0
+
+
+def test_filter_bad_input_is_named():
+    with pytest.raises(PersistenceError, match='p_miss = 1.5'):
+        PersistenceBelief(0.0, p_miss=1.5)
+    with pytest.raises(PersistenceError, match='no information'):
+        PersistenceBelief(0.0, p_miss=0.6, p_false=0.5)
+    b = PersistenceBelief(0.0).update(True, 10.0)
+    with pytest.raises(PersistenceError, match='before the last observation'):
+        b.update(False, 9.0)
+    with pytest.raises(PersistenceError, match='not finite'):
+        b.update(False, math.nan)
+    with pytest.raises(PersistenceError, match='unknown survival prior kind'):
+        survival_from_dict({'kind': 'gamma'})
+    with pytest.raises(PersistenceError, match='unknown persistence parameter'):
+        PersistenceParams.from_dict({'p_mis': 0.1})
+    with pytest.raises(PersistenceError, match='removal_threshold'):
+        PersistenceParams.from_dict({'removal_threshold': 0})
+    with pytest.raises(PersistenceError, match='lacks'):
+        PersistenceBelief.from_dict({'t0': 0})
+
+
+# ---------------------------------------------------------------------------
+# Scripted sequences: removal, occlusion, a moved object
+# ---------------------------------------------------------------------------
+
+FRAME_DT = 0.5  # s between processed clouds
+
+
+def run_sequence(objects, frames, params=PersistenceParams()):
+    """Play frames through evidence + filter the way the map node does.
+
+    objects: list of dicts with 'centre', 'size', 'belief' (created by the caller);
+    frames: list of (scene boxes, indices of objects matched, new objects to add).
+    Returns per-frame lists of probabilities and the frame each object was removed in.
+    """
+    removed_at = {}
+    history = []
+    for f, (scene, matched, added) in enumerate(frames):
+        t = 100.0 + f * FRAME_DT
+        for centre, size in added:
+            objects.append({'centre': centre, 'size': size, 'belief': params.new_belief(t)})
+            matched = list(matched) + [len(objects) - 1]
+        pose = camera_pose(position=(0.02 * math.sin(f), 0.0, 1.2), tilt_deg=15 + math.cos(f))
+        live = [i for i in range(len(objects)) if i not in removed_at]
+        centres = np.array([objects[i]['centre'] for i in live]).reshape(-1, 3)
+        sizes = np.array([objects[i]['size'] for i in live]).reshape(-1, 3)
+        vis = classify_visibility(centres, sizes, render(pose, scene), pose,
+                                  matched=[live.index(i) for i in matched if i in live])
+        gone = apply_evidence([objects[i]['belief'] for i in live], vis, t, params.removal_threshold)
+        for j in gone:
+            removed_at[live[j]] = f
+        history.append([objects[i]['belief'].probability(t) for i in range(len(objects))])
+    return history, removed_at
+
+
+def test_removed_object_leaves_within_n_frames_occluded_one_stays():
+    params = PersistenceParams()
+    objects = [{'centre': c, 'size': s, 'belief': params.new_belief(100.0)} for c, s in (CUP, BOTTLE, VASE)]
+    seen = [([CUP, BOTTLE, VASE], [0, 1, 2], [])] * 10
+    # From frame 10 the cup is gone and a cereal box hides the vase (still there).
+    after = [([BOTTLE, VASE, OCCLUDER], [1], [])] * 20
+    history, removed_at = run_sequence(objects, seen + after, params)
+    assert list(removed_at) == [0], 'only the cup leaves the map'
+    assert 10 <= removed_at[0] <= 10 + 6, 'the cup leaves within 6 frames of being seen empty'
+    assert history[removed_at[0]][0] < params.removal_threshold
+    assert min(h[2] for h in history) > 0.9, 'the occluded vase keeps its belief'
+    assert min(h[1] for h in history) > 0.99
+
+
+def test_moved_object_old_place_negative_new_place_positive():
+    params = PersistenceParams()
+    cup_b = box_on_table(1.6, 0.25, (0.08, 0.08, 0.12))
+    objects = [{'centre': c, 'size': s, 'belief': params.new_belief(100.0)} for c, s in (CUP, BOTTLE)]
+    before = [([CUP, BOTTLE], [0, 1], [])] * 8
+    # Moved by hand to B: the detection at B makes a new object (the fusion's job),
+    # from then on it is matched there, and nothing matches the old place.
+    moved = [([cup_b, BOTTLE], [1], [cup_b])] + [([cup_b, BOTTLE], [1, 2], [])] * 15
+    history, removed_at = run_sequence(objects, before + moved, params)
+    assert list(removed_at) == [0] and removed_at[0] <= 8 + 6
+    remaining = [i for i in range(len(objects)) if i not in removed_at]
+    cups = [objects[i] for i in remaining if objects[i]['size'][2] == 0.12]
+    assert len(cups) == 1
+    np.testing.assert_allclose(cups[0]['centre'], cup_b[0])
+    assert history[-1][2] > 0.99
