@@ -1,0 +1,27 @@
+# play_tum: a TUM RGB-D sequence published as the HSR's head camera.
+# data (the sequence folder) is set by the launch file.
+mode: lockstep            # lockstep: next frame after the mapping node's timing message; realtime: sequence pace x rate
+rate: 1.0                 # realtime speed factor (also how fast /clock runs between lock-step frames)
+max_frames: 0             # 0 = the whole sequence
+start_frame: 0
+map_frame: map
+camera_frame: head_rgbd_sensor_rgb_frame
+cloud_topic: /hsrb/head_rgbd_sensor/depth_registered/rectified_points
+image_topic: /hsrb/head_rgbd_sensor/rgb/image_rect_color
+camera_info_topic: /hsrb/head_rgbd_sensor/rgb/camera_info
+depth_image_topic: ""     # e.g. /hsrb/head_rgbd_sensor/depth_registered/image_rect_raw; empty = not published
+timing_topic: /yolo_store/timing
+# TUM fr1: depth PNG value / 5000 = metres, registered to these intrinsics
+depth_scale: 5000.0
+fx: 525.0
+fy: 525.0
+cx: 319.5
+cy: 239.5
+max_pose_gap: 0.1         # s; frames farther than this from ground-truth samples are skipped
+lockstep_timeout: 5.0     # s to wait for a frame's timing message before going on
+first_frame_timeout: 60.0 # s for the first frame (detector start-up)
+lockstep_node: ""         # only timing messages of this node count (empty: any)
+wait_for_subscribers: 30.0  # s to wait for a cloud subscriber before the first frame (0: don't)
+publish_clock: true
+linger: 0.0               # s to stay up after the last frame (clock running); -1 = until shut down
+progress: true            # progress bar (frames, fps, ETA) on stderr
