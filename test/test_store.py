@@ -1,0 +1,245 @@
+"""MessageStore against a real MongoDB-protocol server: mongodb_store's document
+layout, id assignment, the counter, bounded reads, and unreadable documents."""
+import datetime
+import importlib
+import logging
+import threading
+import uuid
+
+import bson
+import genpy
+import pymongo
+import pytest
+
+from yolo_store import store as store_lib
+from yolo_store.msg import pom_Array, pom_msg
+from yolo_store.server import LocalServer
+from yolo_store.store import InvalidArrayError, MessageStore, StoreDocumentError, to_document, to_message
+
+
+@pytest.fixture(scope='module')
+def server(tmp_path_factory):
+    s = LocalServer(data_dir=str(tmp_path_factory.mktemp('store_db'))).start()
+    yield s
+    s.cleanup()
+
+
+@pytest.fixture
+def store(server):
+    """A MessageStore on a fresh collection of the module's server."""
+    s = MessageStore(server.uri, collection='t_%s' % uuid.uuid4().hex[:10])
+    yield s
+    s.close()
+
+
+def make_array(n=3, stamp=(1700000000, 250), label='cup', message_id=0, seed=0):
+    a = pom_Array()
+    a.header.seq = seed
+    a.header.stamp = genpy.Time(*stamp)
+    a.header.frame_id = 'map'
+    a.message_id = message_id
+    for i in range(n):
+        m = pom_msg()
+        m.header.stamp = genpy.Time(stamp[0], i)
+        m.header.frame_id = 'map'
+        m.element_id = i
+        m.label.name = label
+        m.label.confidence = 0.5 + 0.01 * i
+        m.x, m.y, m.z = 1.0 + i + seed, -2.0 * i, 0.75
+        m.lx, m.ly, m.lz = 0.1, 0.2 + i, 0.3
+        a.msgs.append(m)
+    return a
+
+
+def test_document_layout_follows_mongodb_store(store):
+    before = datetime.datetime.now(datetime.timezone.utc).replace(tzinfo=None)
+    a = make_array(2)
+    message_id = store.insert(a, inserted_by='/producer', name='kitchen')
+    doc = store.collection.find_one({'message_id': message_id})
+    # Message fields at the top level, nested messages as sub-documents, time as {secs, nsecs}.
+    assert set(doc) == {'_id', '_meta', 'header', 'message_id', 'msgs'}
+    assert doc['header'] == {'seq': 0, 'stamp': {'secs': 1700000000, 'nsecs': 250}, 'frame_id': 'map'}
+    assert doc['msgs'][1] == {'header': {'seq': 0, 'stamp': {'secs': 1700000000, 'nsecs': 1}, 'frame_id': 'map'},
+                              'element_id': 1, 'label': {'name': 'cup', 'confidence': 0.51},
+                              'x': 2.0, 'y': -2.0, 'z': 0.75, 'lx': 0.1, 'ly': 1.2, 'lz': 0.3}
+    meta = doc['_meta']
+    assert meta['stored_type'] == 'yolo_store/pom_Array'
+    assert meta['stored_class'] == 'yolo_store.msg._pom_Array.pom_Array'
+    module, cls = meta['stored_class'].rsplit('.', 1)  # mongodb_store loads the class from it
+    assert getattr(importlib.import_module(module), cls) is pom_Array
+    assert meta['inserted_by'] == '/producer'
+    assert meta['name'] == 'kitchen'
+    assert isinstance(meta['inserted_at'], datetime.datetime)
+    assert before - datetime.timedelta(seconds=1) <= meta['inserted_at'] <= before + datetime.timedelta(seconds=30)
+    assert meta['published_at'] == datetime.datetime(2023, 11, 14, 22, 13, 20)
+    assert meta['timestamp'] == 1700000000 * 10 ** 9 + 250
+
+
+def test_name_is_left_out_when_unset_and_unstamped_arrays_have_no_published_at(store):
+    message_id = store.insert(make_array(0, stamp=(0, 0)))
+    meta = store.find_by_id(message_id)['_meta']
+    assert 'name' not in meta and 'published_at' not in meta
+    inserted_ns = (meta['inserted_at'] - datetime.datetime(1970, 1, 1)).total_seconds() * 1e9
+    assert abs(meta['timestamp'] - inserted_ns) < 2e6
+
+
+def test_round_trip_is_equal_field_by_field(store):
+    a = make_array(5, label='mug')
+    a.message_id = store.insert(a)
+    back = to_message(store.find_by_id(a.message_id))
+    assert back == a
+    assert back.msgs[4].label.confidence == a.msgs[4].label.confidence
+    assert back.header.stamp == genpy.Time(1700000000, 250)
+
+
+def test_ids_are_assigned_in_order_and_requested_free_ids_are_kept(store):
+    assert store.max_index() == 0
+    assert [store.insert(make_array(1, seed=i)) for i in range(3)] == [1, 2, 3]
+    assert store.insert(make_array(1, seed=10, message_id=10)) == 10
+    assert store.max_index() == 10
+    assert store.insert(make_array(1, seed=11)) == 11
+    assert store.insert(make_array(1, seed=7, message_id=7)) == 7  # a free gap id is used
+    # A taken id with different content gets the next free one.
+    assert store.insert(make_array(1, seed=99, message_id=2)) == 12
+    with pytest.raises(pymongo.errors.DuplicateKeyError):
+        store.insert(make_array(1, seed=98, message_id=2), reassign=False)
+    assert store.max_index() == 12
+
+
+def test_storing_the_same_array_again_is_not_a_second_copy(store):
+    a = make_array(2, message_id=5)
+    assert store.insert(a, inserted_by='/p') == 5
+    assert store.insert(a, inserted_by='/p') == 5  # a producer's retry after a lost answer
+    doc = to_document(make_array(2, seed=3), inserted_by='/p')
+    first = store.insert(doc)
+    assert store.insert(doc) == first  # the same document (same _id) again
+    assert store.collection.count_documents({}) == 2
+
+
+def test_max_index_sees_an_id_written_without_its_counter_update(store):
+    store.insert(make_array(1))
+    raw = to_document(make_array(1, seed=4), message_id=40)
+    store.collection.insert_one(raw)  # as if the writer crashed before updating the counter
+    assert store.max_index() == 40
+    assert store.counters.find_one({'_id': store.counter_id})['max_index'] == 40
+    assert store.insert(make_array(1, seed=5)) == 41
+
+
+def test_an_existing_collection_without_counter_gets_one(server):
+    name = 't_%s' % uuid.uuid4().hex[:10]
+    raw = pymongo.MongoClient(server.uri)['message_store'][name]
+    raw.insert_many([to_document(make_array(1, seed=i), message_id=i) for i in (3, 9, 4)])
+    raw.insert_one({'other': 'message type', '_meta': {'stored_type': 'std_msgs/String'}})
+    s = MessageStore(server.uri, collection=name)
+    assert s.max_index() == 9
+    assert s.insert(make_array(1, seed=1)) == 10
+    s.close()
+
+
+def test_iter_since_is_ascending_and_crosses_id_gaps(store):
+    ids = [1, 2, 3, 4, 5, 6, 1000, 1001, 250000]
+    store.insert_many([to_document(make_array(1, seed=i), message_id=i) for i in reversed(ids)])
+    assert [d['message_id'] for d in store.iter_since(0, batch_size=2)] == ids
+    assert [d['message_id'] for d in store.iter_since(5, batch_size=2)] == [6, 1000, 1001, 250000]
+    assert [d['message_id'] for d in store.iter_since(250000)] == []
+    msgs = list(store.iter_since(999, as_messages=True))
+    assert [m.message_id for m in msgs] == [1000, 1001, 250000]
+    assert all(isinstance(m, pom_Array) for m in msgs)
+    assert [d['message_id'] for d in store.iter_all(batch_size=3)] == ids
+
+
+def test_unreadable_and_foreign_documents_are_skipped_with_a_warning(store, caplog):
+    store.insert(make_array(1, seed=1))
+    bad_msgs = to_document(make_array(1, seed=2), message_id=2)
+    bad_msgs['msgs'] = 'not a list'
+    no_field = to_document(make_array(1, seed=3), message_id=3)
+    del no_field['msgs'][0]['label']
+    out_of_range = to_document(make_array(1, seed=4), message_id=4)
+    out_of_range['msgs'][0]['element_id'] = -5  # uint32 field
+    foreign = {'message_id': 5, 'data': 'hello', '_meta': {'stored_type': 'std_msgs/String'}}
+    no_meta = {'message_id': 6, 'header': {}}
+    store.collection.insert_many([bad_msgs, no_field, out_of_range, foreign, no_meta])
+    store.collection.insert_many([{'data': 'no id %d' % i} for i in range(3)])  # sparse unique index
+    store.insert(make_array(1, seed=7), message_id=7)
+    with caplog.at_level(logging.WARNING, logger='yolo_store.store'):
+        got = [d['message_id'] for d in store.iter_all()]
+    assert got == [1, 7]
+    text = caplog.text
+    assert 'msgs: expected a list' in text
+    assert 'field "label" missing' in text
+    assert 'does not fit yolo_store/pom_Array' in text
+    assert "stored_type 'std_msgs/String'" in text
+    assert 'stored_type None' in text
+    with pytest.raises(StoreDocumentError):
+        to_message(bad_msgs)
+
+
+def test_non_finite_and_negative_values_are_rejected_with_the_element_named(store):
+    for field, value, words in (('x', float('nan'), 'x is nan'), ('lz', float('inf'), 'lz is inf'),
+                                ('ly', -0.5, 'extent ly is negative')):
+        a = make_array(3, label='bottle')
+        setattr(a.msgs[2], field, value)
+        with pytest.raises(InvalidArrayError, match='element 2 \\(label "bottle"\\): %s' % words):
+            store.insert(a)
+    a = make_array(1)
+    a.msgs[0].label.confidence = float('-inf')
+    with pytest.raises(InvalidArrayError, match='confidence is -inf'):
+        store.insert(a)
+    assert store.max_index() == 0
+
+
+def test_labels_with_dollar_and_dot_are_stored_as_they_are(store):
+    a = make_array(2, label='$where.cup')
+    a.msgs[1].label.name = 'a.b.$c'
+    a.message_id = store.insert(a)
+    back = to_message(store.find_by_id(a.message_id))
+    assert [m.label.name for m in back.msgs] == ['$where.cup', 'a.b.$c']
+    # Queries on the stored value find it (values are not field names).
+    assert store.collection.find_one({'message_id': a.message_id, 'msgs.label.name': 'a.b.$c'}) is not None
+
+
+def test_empty_and_large_arrays_are_stored_and_oversized_ones_rejected(store):
+    empty = make_array(0)
+    empty.message_id = store.insert(empty)
+    assert to_message(store.find_by_id(empty.message_id)) == empty
+    big = make_array(10000)
+    big.message_id = store.insert(big)
+    assert to_message(store.find_by_id(big.message_id)) == big
+    huge = make_array(1)
+    huge.msgs[0].label.name = 'x' * (17 * 1024 * 1024)
+    with pytest.raises(InvalidArrayError, match='over the 16 MB limit'):
+        store.insert(huge)
+    assert store.max_index() == big.message_id
+
+
+def test_concurrent_writers_get_unique_ids(server):
+    name = 't_%s' % uuid.uuid4().hex[:10]
+    stores = [MessageStore(server.uri, collection=name) for _ in range(3)]
+    results = [[] for _ in stores]
+
+    def write(k):
+        for i in range(40):
+            results[k].append(stores[k].insert(make_array(1, seed=1000 * k + i)))
+
+    threads = [threading.Thread(target=write, args=(k,)) for k in range(len(stores))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    ids = [i for r in results for i in r]
+    assert len(set(ids)) == 120
+    docs = list(stores[0].iter_all())
+    assert sorted(d['message_id'] for d in docs) == sorted(ids)
+    by_id = {d['message_id']: d for d in docs}
+    for k, r in enumerate(results):  # each id holds the array its writer was told
+        for i, message_id in enumerate(r):
+            assert by_id[message_id]['header']['seq'] == 1000 * k + i
+    assert stores[1].max_index() == max(ids)
+    for s in stores:
+        s.close()
+
+
+def test_document_ids_are_object_ids(store):
+    doc = to_document(make_array(1))
+    assert isinstance(doc['_id'], bson.ObjectId)
+    assert store_lib.message_part(doc).keys() == {'header', 'message_id', 'msgs'}
