@@ -257,3 +257,14 @@ def test_restore_refuses_interrupted_saves_and_other_parameters():
         FusedMap.from_documents(FusionConfig(), state, docs[1:])
     with pytest.raises(ValueError, match='other fusion parameters'):
         FusedMap.from_documents(FusionConfig(confidence_threshold=0.5), state, docs)
+
+
+def test_class_names_in_coco_spelling_are_the_detector_labels():
+    cfg = FusionConfig(cylinder_classes=['tv'], excluded_classes=['dining table'])
+    fused = FusedMap(cfg)
+    fused.update([pom(1, [box(0, 0, 0, label='tv'), box(2, 0, 0, label='dining table')]),
+                  pom(2, [box(0, 0, 0, label='tvmonitor')])])
+    o = only(fused)
+    assert (o.label, o.weight, fused.shape_of(o)) == ('tvmonitor', 2.0, 'cylinder')
+    with pytest.raises(FusionConfigError, match='sphere_classes must be a list'):
+        FusionConfig(sphere_classes='apple')

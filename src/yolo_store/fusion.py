@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from yolo_store.detector import canonical_label
+
 SHAPES = ('cube', 'sphere', 'cylinder')
 STATE_VERSION = 1
 
@@ -52,10 +54,18 @@ class FusionConfig:
     confusable_classes: tuple = (('apple', 'orange'),)
 
     def __post_init__(self):
-        self.excluded_classes = tuple(str(c) for c in self.excluded_classes)
-        self.sphere_classes = tuple(str(c) for c in self.sphere_classes)
-        self.cylinder_classes = tuple(str(c) for c in self.cylinder_classes)
-        self.confusable_classes = tuple(tuple(str(c) for c in g) for g in self.confusable_classes)
+        # Class names in the detector's spelling ("tv" is "tvmonitor"), as the labels are.
+        for name in ('excluded_classes', 'sphere_classes', 'cylinder_classes'):
+            value = getattr(self, name)
+            if isinstance(value, str) or not all(isinstance(c, str) for c in value):
+                raise FusionConfigError('%s must be a list of class names, got %r' % (name, value))
+            setattr(self, name, tuple(canonical_label(c) for c in value))
+        try:
+            self.confusable_classes = tuple(tuple(canonical_label(c) for c in g if isinstance(c, str))
+                                            for g in self.confusable_classes if not isinstance(g, str))
+        except TypeError:
+            raise FusionConfigError('confusable_classes must be a list of lists of class names, got %r'
+                                    % (self.confusable_classes,))
         self.shape_scale = dict(self.shape_scale)
         for name in ('confidence_threshold', 'weight_increment', 'match_radius_factor'):
             value = getattr(self, name)
@@ -180,6 +190,17 @@ def _stamp_ns(header):
     return int(getattr(stamp, 'secs', 0)) * 1000000000 + int(getattr(stamp, 'nsecs', 0))
 
 
+_LABELS = {}
+
+
+def _label(name):
+    # Labels in the detector's spelling; memoized, the same few names come again and again.
+    label = _LABELS.get(name)
+    if label is None:
+        label = _LABELS[name] = canonical_label(name) if isinstance(name, str) else str(name)
+    return label
+
+
 def boxes_from_array(array):
     """(boxes, problems) of a pom_Array-like message.
 
@@ -192,7 +213,7 @@ def boxes_from_array(array):
         try:
             centre = (float(m.x), float(m.y), float(m.z))
             size = (float(m.lx), float(m.ly), float(m.lz))
-            label = str(m.label.name)
+            label = _label(m.label.name)
             confidence = float(m.label.confidence)
         except (AttributeError, TypeError, ValueError) as e:
             problems.append('box %d: not a pom_msg (%s)' % (i, e))

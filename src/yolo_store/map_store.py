@@ -1,0 +1,86 @@
+"""The fused object map in the database: the ``objects`` collection (pymongo 4, no rospy).
+
+One document per fused object (``_id`` = object id, fields of
+``FusedObject.to_document``: label, votes, shape, position, size, weight, times
+seen, first/last seen) plus one state document (``_id`` ``"map_state"``,
+``kind`` ``"state"``) holding the last fused message_id, so a restarted map node
+restores the map at once and reads only newer messages.  Other programs read
+the objects with e.g. ``db.objects.find({"kind": "object", "label": "cup"})``.
+
+A save writes the changed objects, deletes the replaced ones, and writes the state
+last.  A save cut short (a kill -9 in the middle) leaves objects newer than the
+state or a wrong object count, which ``FusedMap.from_documents`` detects; the map
+is then rebuilt from the message history, which stays the source of truth.
+
+Deleted objects (a user's delete or clear) move to ``<collection>_trash`` with the
+time they were deleted, as mongodb_store does with its trash collections.
+"""
+import time
+
+import pymongo
+from pymongo import DeleteOne, ReplaceOne, UpdateOne
+
+STATE_ID = 'map_state'
+
+
+class MapStore:
+    def __init__(self, uri, database='message_store', collection='objects', client=None,
+                 timeout_ms=5000):
+        self.client = client or pymongo.MongoClient(uri, serverSelectionTimeoutMS=timeout_ms,
+                                                    connectTimeoutMS=timeout_ms)
+        self.db = self.client[database]
+        self.collection = self.db[collection]
+        self.trash = self.db[collection + '_trash']
+        self.documents_read = 0
+        self._indexed = False
+
+    def ensure_indexes(self):
+        if self._indexed:
+            return
+        self.collection.create_index([('kind', pymongo.ASCENDING), ('label', pymongo.ASCENDING)])
+        self.collection.create_index([('kind', pymongo.ASCENDING), ('last_seen_ns', pymongo.ASCENDING)])
+        self.trash.create_index([('deleted_at', pymongo.ASCENDING)])
+        self._indexed = True
+
+    def load(self):
+        """(state document or None, object documents) as stored."""
+        state = self.collection.find_one({'_id': STATE_ID})
+        docs = list(self.collection.find({'kind': 'object'}))
+        self.documents_read += len(docs) + (state is not None)
+        return state, docs
+
+    def save(self, state, objects=(), deleted_ids=()):
+        """Write changed object documents, delete ``deleted_ids``, then the state."""
+        self.ensure_indexes()
+        ops = [ReplaceOne({'_id': doc['object_id']}, dict(doc, _id=doc['object_id'], kind='object'),
+                          upsert=True) for doc in objects]
+        ops += [DeleteOne({'_id': int(i)}) for i in deleted_ids]
+        ops.append(ReplaceOne({'_id': STATE_ID}, dict(state, _id=STATE_ID, kind='state',
+                                                      saved_at=time.time()), upsert=True))
+        self.collection.bulk_write(ops, ordered=True)
+
+    def replace_all(self, state, objects):
+        """Make the collection hold exactly this map (after a rebuild from the history)."""
+        self.ensure_indexes()
+        ids = [doc['object_id'] for doc in objects]
+        # The state goes first, so a rewrite cut short leaves no state and is never taken for a map.
+        self.collection.delete_one({'_id': STATE_ID})
+        self.collection.delete_many({'kind': 'object', '_id': {'$nin': ids}})
+        self.save(state, objects)
+
+    def move_to_trash(self, object_ids, reason=''):
+        """Copy the objects' documents to the trash collection and delete them; returns how many."""
+        object_ids = [int(i) for i in object_ids]
+        docs = list(self.collection.find({'kind': 'object', '_id': {'$in': object_ids}}))
+        if not docs:
+            return 0
+        now = time.time()
+        self.trash.bulk_write([UpdateOne({'_id': '%d@%.6f' % (d['_id'], now)},
+                                         {'$set': dict({k: v for k, v in d.items() if k != '_id'},
+                                                       deleted_at=now, reason=reason)}, upsert=True)
+                               for d in docs], ordered=True)
+        self.collection.delete_many({'_id': {'$in': [d['_id'] for d in docs]}})
+        return len(docs)
+
+    def close(self):
+        self.client.close()

@@ -1,0 +1,44 @@
+"""pom_Arrays of real detections: the TUM fr1_desk frames through the real detector and
+lifting, in this process (the same functions the yolo and object_mapping nodes call).
+
+The camera pose of each frame is the sequence's ground truth (map = TUM world frame).
+Results are cached per process, so several tests and the benchmark pay for the
+detector once.
+"""
+import functools
+
+from std_msgs.msg import Header
+
+import genpy
+from helpers import shared_data
+from yolo_store import lifting, tum
+from yolo_store.cloud import depth_to_xyz
+from yolo_store.detector import Detector
+from yolo_store.object_mapping_node import build_pom_array
+from yolo_store.transforms import pose_to_matrix
+from yolo_store.yolo_node import boxes_message
+
+
+@functools.lru_cache(maxsize=4)
+def tum_pom_arrays(step=1, conf_threshold=0.25, map_frame='map'):
+    """One pom_Array (message_id 0) per ``step``-th frame with a ground-truth pose.
+
+    The detector threshold is below the map's 0.35, so the map's own confidence
+    filter has boxes to drop.
+    """
+    folder = shared_data('tum_fr1_desk')
+    frames = tum.read_frames(folder)
+    trajectory = tum.Trajectory.load(shared_data('tum_fr1_desk', 'groundtruth.txt'))
+    detector = Detector(conf_threshold=conf_threshold)
+    arrays = []
+    for frame in frames[::step]:
+        pose = trajectory.pose_at(frame.stamp)
+        if pose is None:
+            continue
+        header = Header(stamp=genpy.Time.from_sec(frame.stamp), frame_id='head_rgbd_sensor_rgb_frame')
+        boxes = boxes_message(detector.detect(tum.load_rgb(frame.rgb_path)), header).bounding_boxes
+        xyz = depth_to_xyz(tum.load_depth(frame.depth_path), **tum.TUM_FR1_INTRINSICS)
+        results = lifting.lift_boxes(xyz, [(b.xmin, b.ymin, b.xmax, b.ymax) for b in boxes],
+                                     pose_to_matrix(*pose))
+        arrays.append(build_pom_array(results, boxes, header, map_frame))
+    return tuple(arrays)
