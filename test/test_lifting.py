@@ -220,9 +220,10 @@ def test_cluster_ignores_background_inside_the_box():
     cluster = lifting.lift_cluster(xyz, loose, MAP_FROM_OPTICAL)
     width, height = 0.4, 0.8
     assert cluster.ok and not cluster.lying
-    # percentile extents of the 0.4 x 0.8 face: 90 % of it
-    assert cluster.size[1] == pytest.approx(0.9 * width, abs=0.01)
-    assert cluster.size[2] == pytest.approx(0.9 * height, abs=0.01)
+    # percentile extents of the 0.4 x 0.8 face (P2..P98: 96 % of it)
+    f = 1 - 2 * LiftParams().extent_percentile / 100
+    assert cluster.size[1] == pytest.approx(f * width, abs=0.01)
+    assert cluster.size[2] == pytest.approx(f * height, abs=0.01)
     assert cluster.size[0] == pytest.approx(cluster.size[1], abs=1e-6)   # as deep as wide
     assert cluster.centre == pytest.approx([2.0 + cluster.size[0] / 2, 0.0, 1.0], abs=0.01)
     # the thesis scales the cross to the loose box: too large
@@ -240,12 +241,37 @@ def test_cluster_keeps_the_cluster_of_the_centre_not_the_biggest():
 def test_cluster_lying_on_floor_is_the_surface_box():
     depth = np.full((H, W), 1.5, np.float32)
     xyz = depth_to_xyz(depth, F, F, CX, CY)
-    r = lifting.lift_cluster(xyz, (220, 190, 420, 290), MAP_FROM_DOWNWARD, LiftParams(box_shrink=0.0))
+    r = lifting.lift_cluster(xyz, (220, 190, 420, 290), MAP_FROM_DOWNWARD)
     assert r.ok and r.lying
     assert r.size[2] == 0.05
     assert r.centre[:2] == pytest.approx(lifting._apply(MAP_FROM_DOWNWARD, xyz[240, 320][None])[0][:2],
                                          abs=0.01)
-    assert sorted(r.size[:2]) == pytest.approx(sorted([0.9 * 0.3, 0.9 * 0.6]), abs=0.01)
+    f = 1 - 2 * LiftParams().extent_percentile / 100
+    assert sorted(r.size[:2]) == pytest.approx(sorted([f * 0.3, f * 0.6]), abs=0.01)
+
+
+def test_cluster_removes_the_support_surface_below_the_object():
+    # A 0.2 m cube standing on the floor 4 m ahead, seen from 1 m height: floor
+    # pixels at the cube's depth are in the depth cluster but not in the box.
+    h, w = H, W
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    ray = np.stack([(u - CX) / F, (v - CY) / F, np.ones_like(u)], -1)       # optical frame
+    ray_map = ray @ MAP_FROM_OPTICAL[:3, :3].T
+    origin = MAP_FROM_OPTICAL[:3, 3]
+    t_floor = np.where(ray_map[..., 2] < 0, -origin[2] / np.minimum(ray_map[..., 2], -1e-9), np.inf)
+    t_face = np.where(ray_map[..., 0] > 0, 4.0 / np.maximum(ray_map[..., 0], 1e-9), np.inf)
+    hit = origin + ray_map * t_face[..., None]
+    on_face = (np.abs(hit[..., 1]) <= 0.1) & (hit[..., 2] >= 0) & (hit[..., 2] <= 0.2)
+    t = np.where(on_face & (t_face < t_floor), t_face, t_floor)
+    t = np.where(np.isfinite(t) & (t < 10), t, np.nan)
+    xyz = (ray * t[..., None]).astype(np.float32)
+    box = (int(CX - 0.1 * F / 4) - 5, int(CY + (1 - 0.2) * F / 4) - 5,
+           int(CX + 0.1 * F / 4) + 5, int(CY + 1.0 * F / 4) + 5)           # 5 px margin of floor
+    r = lifting.lift_cluster(xyz, box, MAP_FROM_OPTICAL)
+    assert r.ok and not r.lying
+    assert r.size[2] == pytest.approx(0.2, rel=0.06)                          # floor to top
+    assert r.size[1] == pytest.approx(0.2, rel=0.06)                          # floor beside not included
+    assert r.centre == pytest.approx([4.1, 0.0, 0.1], abs=0.015)
 
 
 def test_cluster_drops_box_without_points():

@@ -39,7 +39,8 @@ class LiftParams:
     lying_height: float = 0.05    # lz of a lying object [m]
     box_shrink: float = 0.1       # cluster: fraction of the box cut off on each side
     cluster_gap: float = 0.04     # cluster: depth gap separating clusters [m]
-    extent_percentile: float = 5.0  # cluster: robust extents from P to 100-P
+    extent_percentile: float = 2.0  # cluster: robust extents from P to 100-P
+    support_tolerance: float = 0.015  # cluster: points this close above the lowest layer are support [m]
     min_points: int = 10          # cluster: fewer valid points -> box dropped
 
 
@@ -242,14 +243,16 @@ def lift_cluster(xyz, box, map_from_camera, params=LiftParams(), valid=None):
     u0, u1, v0, v1 = xmin + sw, xmax - sw, ymin + sh, ymax - sh
     if u1 <= u0 or v1 <= v0:
         u0, u1, v0, v1 = xmin, xmax, ymin, ymax
-    region = xyz[v0:v1, u0:u1]
-    pts = region[valid[v0:v1, u0:u1]]
+    pts = xyz[v0:v1, u0:u1][valid[v0:v1, u0:u1]]
     if len(pts) < params.min_points:
         return Lifted(reason='only %d valid points inside box %s (need %d)'
                       % (len(pts), tuple(box), params.min_points))
     seed_px, found = nearest_valid(valid, np.array([box_centre(box)]), params.max_layers)
     seed = float(xyz[seed_px[0, 0], seed_px[0, 1], 2]) if found[0] else None
     lo, hi = depth_cluster(pts[:, 2], seed, params.cluster_gap)
+    # The depth range comes from the shrunken box (less background); the points
+    # from the whole box, so the object's edges are not cut off.
+    pts = xyz[ymin:ymax, xmin:xmax][valid[ymin:ymax, xmin:xmax]]
     pts = pts[(pts[:, 2] >= lo) & (pts[:, 2] <= hi)]
     if len(pts) < params.min_points:
         return Lifted(reason='only %d points in the depth cluster at the centre of box %s (need %d)'
@@ -260,7 +263,13 @@ def lift_cluster(xyz, box, map_from_camera, params=LiftParams(), valid=None):
 def cluster_from_points(pts, camera, params=LiftParams()):
     """Gravity-aligned box of an object's visible points (N, 3) in the map frame."""
     p = params.extent_percentile
-    z_lo, z_hi = np.percentile(pts[:, 2], [p, 100 - p])
+    # A support surface (table, floor) in the depth cluster is the lowest layer:
+    # its points are removed, its height is the object's bottom.
+    z_lo = np.percentile(pts[:, 2], p)
+    above = pts[pts[:, 2] > z_lo + params.support_tolerance]
+    if len(above) >= params.min_points:
+        pts = above
+    z_hi = np.percentile(pts[:, 2], 100 - p)
     height = z_hi - z_lo
     xy = pts[:, :2]
     (x_lo, y_lo), (x_hi, y_hi) = np.percentile(xy, [p, 100 - p], axis=0)
