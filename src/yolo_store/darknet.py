@@ -213,6 +213,9 @@ def convert(cfg_path, weights_path, names=None):
                 var = take(filters, where + ' rolling variance')
             weights = take(filters * (channels // groups) * size * size, where + ' weights')
             w = weights.reshape(filters, channels // groups, size, size).astype(np.float32)
+            if bn and (var < 0).any():
+                raise DarknetError('%s does not match %s: %s has negative rolling variances '
+                                   '(are cfg and weights from the same model?)' % (weights_path, cfg_path, where))
             if bn:  # darknet: scale * (x - mean) / (sqrt(var) + 1e-6) + bias
                 factor = scales / (np.sqrt(var) + np.float32(1e-6))
                 w = w * factor[:, None, None, None]
@@ -444,6 +447,8 @@ class LibDarknet:
                                           ctypes.POINTER(ctypes.c_int)]
         lib.do_nms_sort.argtypes = [ctypes.POINTER(_Detection), ctypes.c_int, ctypes.c_int, ctypes.c_float]
         lib.free_detections.argtypes = [ctypes.POINTER(_Detection), ctypes.c_int]
+        lib.network_predict.restype = ctypes.POINTER(ctypes.c_float)
+        lib.network_predict.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_float)]
         lib.network_width.argtypes = lib.network_height.argtypes = [ctypes.c_void_p]
         self.lib = lib
         self.classes = None
@@ -456,6 +461,19 @@ class LibDarknet:
         if width and height:
             lib.resize_network(self.net, int(width), int(height))
         self.width, self.height = lib.network_width(self.net), lib.network_height(self.net)
+
+    def predict(self, tensor, count):
+        """The first ``count`` values of the last layer's output for a 1x3xHxW input tensor.
+
+        Darknet's [yolo] and [region] layers apply their activations in place, so for
+        those this is the activated head output.
+        """
+        tensor = np.ascontiguousarray(tensor, dtype=np.float32)
+        if tensor.shape != (1, 3, self.height, self.width):
+            raise DarknetError('input %s does not match the network size 1x3x%dx%d'
+                               % (tensor.shape, self.height, self.width))
+        out = self.lib.network_predict(self.net, tensor.ctypes.data_as(ctypes.POINTER(ctypes.c_float)))
+        return np.ctypeslib.as_array(out, shape=(count,)).copy()
 
     def detect(self, rgb, thresh=0.5, nms=0.45):
         rgb = np.asarray(rgb)

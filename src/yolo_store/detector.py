@@ -299,7 +299,7 @@ class Detector:
             raise DetectorError('model %s has %d outputs and no darknet head metadata; expected one '
                                 'ultralytics output [1, 4+C, N] or [1, N, 5+C]'
                                 % (self.model_path, len(self.output_names)))
-        self.letterbox = Letterbox(self.in_width, self.in_height, fill=0.5 if self.heads else 114 / 255.0)
+        self.letterbox = Letterbox(self.in_width, self.in_height)
         self._lock = threading.Lock()
 
     def _load_names(self, names, meta, proto):
