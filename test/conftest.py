@@ -61,7 +61,7 @@ class NodeProcess:
 
     def __init__(self, script, name, args, params, remaps, log_dir, env=None):
         self.script, self.name = script, name
-        cmd = ['rosrun', 'yolo_store', script, '__name:=' + name]
+        cmd = [_node_executable(script), '__name:=' + name]
         for k, v in (params or {}).items():
             cmd.append('_%s:=%s' % (k, _param_str(v)))
         for k, v in (remaps or {}).items():
@@ -100,6 +100,18 @@ class NodeProcess:
             self.proc.wait(timeout)
         except subprocess.TimeoutExpired:
             self.kill9()
+
+
+def _node_executable(script):
+    """The devel-space wrapper of ``script`` (what ``rosrun yolo_store <script>`` means).
+
+    rosrun itself would also find the source copy in scripts/ and ask which to run.
+    """
+    from catkin.find_in_workspaces import find_in_workspaces
+    found = find_in_workspaces(['libexec'], project='yolo_store', path=script, first_match_only=True)
+    if not found:
+        pytest.fail('no executable %s in the yolo_store workspace (run `make setup`)' % script)
+    return found[0]
 
 
 def _param_str(v):
