@@ -1,0 +1,124 @@
+"""The database node over a real ROS master and a real MongoDB-protocol server:
+store → max index → read back, the topic, requested ids, and test/database.test."""
+import os
+import subprocess
+
+import genpy
+import pytest
+
+from helpers import wait_for
+from yolo_store.msg import pom_Array, pom_msg
+from yolo_store.server import free_port
+from yolo_store.srv import GetMaxIndex, StorePomArray
+from yolo_store.store import MessageStore, to_message
+
+
+def make_array(label='cup', n=3, seed=0, message_id=0):
+    a = pom_Array()
+    a.header.seq = seed
+    a.header.stamp = genpy.Time(1700000500 + seed, 123456789)
+    a.header.frame_id = 'map'
+    a.message_id = message_id
+    for i in range(n):
+        m = pom_msg()
+        m.header.stamp = genpy.Time(1700000500 + seed, i)
+        m.header.frame_id = 'map'
+        m.element_id = i
+        m.label.name = label
+        m.label.confidence = 0.25 + 0.125 * i
+        m.x, m.y, m.z = 0.5 * i, -1.25, 0.8 + seed
+        m.lx, m.ly, m.lz = 0.1, 0.2, 0.3 + i
+        a.msgs.append(m)
+    return a
+
+
+def start_database(start_node, rospy_node, mongo_server, tmp_path, name, params=None):
+    node = start_node('database_node', name=name,
+                      params=dict({'mongodb_uri': mongo_server.uri,
+                                   'spool_path': str(tmp_path / ('%s.spool' % name.strip('/')))}, **(params or {})))
+    rospy_node.wait_for_service(name + '/store', 30)
+    rospy_node.wait_for_service(name + '/get_max_index', 10)
+    return (node, rospy_node.ServiceProxy(name + '/store', StorePomArray),
+            rospy_node.ServiceProxy(name + '/get_max_index', GetMaxIndex))
+
+
+def test_store_max_index_and_read_back_field_by_field(start_node, rospy_node, mongo_server, tmp_path):
+    node, store, get_max = start_database(start_node, rospy_node, mongo_server, tmp_path, '/test_db_1',
+                                          {'name': 'kitchen_run'})
+    assert get_max().max_index == 0
+    sent = [make_array('cup', seed=1), make_array('book', n=1, seed=2), make_array('empty', n=0, seed=3)]
+    replies = [store(a) for a in sent]
+    assert [r.success for r in replies] == [True] * 3, [r.message for r in replies]
+    assert [r.message_id for r in replies] == [1, 2, 3]
+    assert get_max().max_index == 3
+
+    db = MessageStore(mongo_server.uri)
+    docs = list(db.iter_since(0))
+    assert [d['message_id'] for d in docs] == [1, 2, 3]
+    for a, doc in zip(sent, docs):
+        back = to_message(doc)
+        assert back.message_id == doc['message_id']
+        assert back.header.seq == a.header.seq and back.header.stamp == a.header.stamp
+        assert back.header.frame_id == 'map'
+        assert len(back.msgs) == len(a.msgs)
+        for got, want in zip(back.msgs, a.msgs):
+            for field in ('element_id', 'x', 'y', 'z', 'lx', 'ly', 'lz'):
+                assert getattr(got, field) == getattr(want, field), field
+            assert got.label.name == want.label.name and got.label.confidence == want.label.confidence
+            assert got.header.stamp == want.header.stamp and got.header.frame_id == want.header.frame_id
+        meta = doc['_meta']
+        assert meta['stored_type'] == 'yolo_store/pom_Array'
+        assert meta['stored_class'] == 'yolo_store.msg._pom_Array.pom_Array'
+        assert meta['inserted_by'] == rospy_node.get_name()
+        assert meta['name'] == 'kitchen_run'
+        assert meta['timestamp'] == a.header.stamp.to_nsec()
+    assert docs[0]['header']['stamp'] == {'secs': 1700000501, 'nsecs': 123456789}
+    assert node.running()
+    db.close()
+
+
+def test_topic_producers_and_requested_ids(start_node, rospy_node, mongo_server, tmp_path):
+    _, store, get_max = start_database(start_node, rospy_node, mongo_server, tmp_path, '/test_db_2')
+    pub = rospy_node.Publisher('/test_db_2/pom_array', pom_Array, queue_size=10)
+    wait_for(lambda: pub.get_num_connections() > 0, 10, what='database subscribing ~pom_array')
+    pub.publish(make_array('topic', seed=5))
+    wait_for(lambda: get_max().max_index == 1, 10, what='the published array stored')
+
+    # A free requested id is used; a taken one gets the next free id.
+    assert store(make_array('asked', seed=6, message_id=5)).message_id == 5
+    reply = store(make_array('taken', seed=7, message_id=1))
+    assert reply.success and reply.message_id == 6
+    # A retry of the same array under its id is answered with that id, not stored twice.
+    again = store(make_array('asked', seed=6, message_id=5))
+    assert again.success and again.message_id == 5
+    assert get_max().max_index == 6
+
+    db = MessageStore(mongo_server.uri)
+    docs = {d['message_id']: to_message(d) for d in db.iter_all()}
+    assert sorted(docs) == [1, 5, 6]
+    assert docs[1].msgs[0].label.name == 'topic'
+    assert docs[5].msgs[0].label.name == 'asked'
+    assert docs[6].msgs[0].label.name == 'taken'
+    db.close()
+
+
+def test_max_index_counts_arrays_written_by_other_clients(start_node, rospy_node, mongo_server, tmp_path):
+    _, store, get_max = start_database(start_node, rospy_node, mongo_server, tmp_path, '/test_db_3')
+    assert store(make_array(seed=1)).message_id == 1
+    other = MessageStore(mongo_server.uri)
+    assert other.insert(make_array('cli', seed=2), message_id=20) == 20
+    assert get_max().max_index == 20
+    assert store(make_array(seed=3)).message_id == 21
+    other.close()
+
+
+def test_rostest_database_interface(ros_master, tmp_path):
+    """test/database.test through rostest, on this session's master."""
+    env = dict(os.environ)
+    result = subprocess.run(['rostest', '--reuse-master', 'yolo_store', 'database.test',
+                             'port:=%d' % free_port(), 'data_dir:=%s' % (tmp_path / 'rostest_db')],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, timeout=150)
+    out = result.stdout.decode(errors='replace')
+    assert result.returncode == 0, out[-4000:]
+    assert 'RESULT: SUCCESS' in out and '* TESTS: 1' in out, out[-4000:]
+    assert '[passed]' in out
