@@ -218,7 +218,10 @@ class TumPlayerNode:
             if self._last_clock is not None and now <= self._last_clock:
                 return
             self._last_clock = now
-            self.pub_clock.publish(Clock(rospy.Time.from_sec(now)))
+            try:
+                self.pub_clock.publish(Clock(rospy.Time.from_sec(now)))
+            except rospy.ROSException:   # shutting down
+                self._stop.set()
 
     def _clock_loop(self):
         # 100 Hz wall: timers and tf timeouts of the other nodes keep running between frames.

@@ -1,0 +1,203 @@
+"""play_tum over a real master: cloud layout, NaN where depth is 0, tf at the stamp equals the
+interpolated ground truth, /clock, lock-step, skipped frames."""
+import os
+import threading
+
+import numpy as np
+import pytest
+
+from helpers import shared_data, wait_for
+from yolo_store import tum
+from yolo_store.cloud import cloud_to_arrays
+from yolo_store.image import image_to_rgb
+
+
+class Capture:
+    """Collects the player's messages (keyed by stamp in ns)."""
+
+    def __init__(self, rospy, ns, player_name):
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+        from std_msgs.msg import Bool
+        from tf2_msgs.msg import TFMessage
+        self.lock = threading.Lock()
+        self.clouds, self.images, self.infos, self.tfs, self.clock = {}, {}, {}, {}, []
+        self.clock_at_cloud = {}
+        self.cloud_order = []
+        self.done = None
+        self.subs = [
+            rospy.Subscriber(ns + '/cloud', PointCloud2, self._cloud, queue_size=100, buff_size=2 ** 26),
+            rospy.Subscriber(ns + '/image', Image, lambda m: self._put(self.images, m), queue_size=100,
+                             buff_size=2 ** 25),
+            rospy.Subscriber(ns + '/camera_info', CameraInfo, lambda m: self._put(self.infos, m), queue_size=100),
+            rospy.Subscriber('/tf', TFMessage, self._tf, queue_size=100),
+            rospy.Subscriber('/clock', Clock, self._clock, queue_size=1000),
+            rospy.Subscriber('/%s/done' % player_name, Bool, self._done, queue_size=1),
+        ]
+
+    def _put(self, d, m):
+        with self.lock:
+            d[m.header.stamp.to_nsec()] = m
+
+    def _cloud(self, m):
+        with self.lock:
+            key = m.header.stamp.to_nsec()
+            self.clouds[key] = m
+            self.cloud_order.append(key)
+            self.clock_at_cloud[key] = self.clock[-1] if self.clock else None
+
+    def _tf(self, m):
+        with self.lock:
+            for t in m.transforms:
+                if t.child_frame_id.startswith('test_player_cam'):
+                    self.tfs[t.header.stamp.to_nsec()] = t
+
+    def _clock(self, m):
+        with self.lock:
+            self.clock.append(m.clock.to_nsec())
+
+    def _done(self, m):
+        self.done = m.data
+
+    def close(self):
+        for s in self.subs:
+            s.unregister()
+
+
+def player_params(ns, data, **kw):
+    p = dict(data=data, cloud_topic=ns + '/cloud', image_topic=ns + '/image',
+             camera_info_topic=ns + '/camera_info', timing_topic=ns + '/timing',
+             camera_frame=ns.strip('/') + '_cam', map_frame='map', wait_for_subscribers=20.0, linger=-1)
+    p.update(kw)
+    return p
+
+
+def test_lockstep_frames_match_the_recording(rospy_node, start_node):
+    rospy = rospy_node
+    from yolo_store.msg import StageTiming
+    ns = '/test_player_lock'
+    data = shared_data('tum_fr1_desk')
+    frames = tum.read_frames(data)[:4]
+    traj = tum.Trajectory.load(os.path.join(data, 'groundtruth.txt'))
+    cap = Capture(rospy, ns, 'test_player_lock')
+    timing = rospy.Publisher(ns + '/timing', StageTiming, queue_size=10)
+    player = start_node('play_tum', name='test_player_lock', params=player_params(
+        ns, data, max_frames=4, lockstep_timeout=30.0, camera_frame='test_player_cam_lock'))
+    try:
+        for i, f in enumerate(frames):
+            key = rospy.Time.from_sec(f.stamp).to_nsec()
+            wait_for(lambda: key in cap.clouds and key in cap.tfs, 30, what='frame %d' % i)
+            # Lock-step: nothing more until this frame is acknowledged.
+            rospy.sleep(0.5)
+            assert len(cap.clouds) == i + 1, 'frame %d published before frame %d was acknowledged' % (i + 1, i)
+            cloud = cap.clouds[key]
+            assert (cloud.height, cloud.width, cloud.point_step) == (480, 640, 16)
+            assert [fl.name for fl in cloud.fields] == ['x', 'y', 'z', 'rgb']
+            assert cloud.header.frame_id == 'test_player_cam_lock'
+            xyz, rgb = cloud_to_arrays(cloud)
+            raw = __import__('cv2').imread(f.depth_path, -1)
+            assert np.array_equal(np.isnan(xyz[:, :, 2]), raw == 0)
+            ok = raw > 0
+            np.testing.assert_allclose(xyz[:, :, 2][ok], raw[ok] / 5000.0, rtol=1e-6)
+            v, u = 100, 500   # a pixel with depth: x = (u - cx) z / fx, y = (v - cy) z / fy
+            if ok[v, u]:
+                z = raw[v, u] / 5000.0
+                np.testing.assert_allclose(xyz[v, u], [(u - 319.5) * z / 525.0, (v - 239.5) * z / 525.0, z],
+                                           rtol=1e-5)
+            expected_rgb = tum.load_rgb(f.rgb_path)
+            assert np.array_equal(rgb, expected_rgb)
+            wait_for(lambda: key in cap.images and key in cap.infos, 10, what='image and camera info')
+            assert np.array_equal(image_to_rgb(cap.images[key]), expected_rgb)
+            assert list(cap.infos[key].K) == [525.0, 0, 319.5, 0, 525.0, 239.5, 0, 0, 1]
+            t = cap.tfs[key]
+            assert t.header.frame_id == 'map'
+            p, q = traj.pose_at(f.stamp)
+            tr, rot = t.transform.translation, t.transform.rotation
+            np.testing.assert_allclose([tr.x, tr.y, tr.z], p, atol=1e-12)
+            np.testing.assert_allclose([rot.x, rot.y, rot.z, rot.w], q, atol=1e-12)
+            # /clock had reached the frame's stamp when the cloud went out.
+            assert cap.clock_at_cloud[key] is not None and cap.clock_at_cloud[key] >= key - 1000
+            ack = StageTiming(node='object_mapping', stages=['total'], ms=[1.0])
+            ack.header.stamp = cloud.header.stamp
+            timing.publish(ack)
+        wait_for(lambda: cap.done is True, 20, what='the player to report done')
+        assert cap.cloud_order == [rospy.Time.from_sec(f.stamp).to_nsec() for f in frames]
+        # The clock never goes back and runs on after the last frame (timers of other nodes).
+        n = len(cap.clock)
+        wait_for(lambda: len(cap.clock) > n + 5, 10, what='the clock to keep running')
+        assert all(a <= b for a, b in zip(cap.clock, cap.clock[1:]))
+        assert cap.clock[-1] > rospy.Time.from_sec(frames[-1].stamp).to_nsec()
+        assert player.running()
+    finally:
+        cap.close()
+    assert 'done: 4 frames published' in player.log()
+
+
+def test_tf_lookup_at_the_cloud_stamp(rospy_node, start_node):
+    """A tf2 buffer fed by the player's /tf answers map <- camera at each cloud's stamp with the
+    slerp-interpolated ground truth (real-time mode, two times the recording's speed)."""
+    rospy = rospy_node
+    import tf2_ros
+    from yolo_store.transforms import pose_to_matrix, transform_to_matrix
+    ns = '/test_player_rt'
+    data = shared_data('tum_fr1_desk')
+    traj = tum.Trajectory.load(os.path.join(data, 'groundtruth.txt'))
+    buffer = tf2_ros.Buffer(cache_time=rospy.Duration(120))
+    listener = tf2_ros.TransformListener(buffer)
+    cap = Capture(rospy, ns, 'test_player_rt')
+    start_node('play_tum', name='test_player_rt', params=player_params(
+        ns, data, mode='realtime', rate=2.0, start_frame=100, max_frames=20, camera_frame='test_player_cam_rt'))
+    try:
+        wait_for(lambda: cap.done is True and len(cap.clouds) == 20, 60, what='20 real-time frames')
+        stamps = sorted(cap.clouds)
+        assert len(stamps) == 20
+        for key in stamps[::5]:
+            stamp = cap.clouds[key].header.stamp
+            t = buffer.lookup_transform('map', 'test_player_cam_rt', stamp, rospy.Duration(2.0))
+            p, q = traj.pose_at(stamp.to_sec())
+            np.testing.assert_allclose(transform_to_matrix(t), pose_to_matrix(p, q), atol=1e-9)
+        # Halfway between two frames tf interpolates; the ground truth at that time lies close by.
+        mid = rospy.Time(nsecs=(stamps[3] + stamps[4]) // 2)
+        p, _ = traj.pose_at(mid.to_sec())
+        t = buffer.lookup_transform('map', 'test_player_cam_rt', mid)
+        assert np.linalg.norm(transform_to_matrix(t)[:3, 3] - p) < 0.005
+        assert all(a <= b for a, b in zip(cap.clock, cap.clock[1:]))
+    finally:
+        cap.close()
+        listener.unregister()
+
+
+def test_frames_without_pose_or_unreadable_are_skipped(rospy_node, start_node, tmp_path):
+    rospy = rospy_node
+    data = shared_data('tum_fr1_desk')
+    frames = tum.read_frames(data)[:6]
+    folder = tmp_path / 'seq'
+    folder.mkdir()
+    rows = ['%.6f %s %.6f %s' % (f.stamp, f.rgb_path, f.depth_stamp, f.depth_path) for f in frames]
+    rows[4] = '%.6f %s %.6f %s' % (frames[4].stamp, frames[4].rgb_path, frames[4].depth_stamp,
+                                   str(tmp_path / 'missing.png'))
+    (folder / 'associations.txt').write_text('\n'.join(rows) + '\n')
+    # Ground truth only from the third frame on: the first two have no pose.
+    gt = [line for line in open(os.path.join(data, 'groundtruth.txt')) if not line.startswith('#')]
+    gt = [line for line in gt if float(line.split()[0]) > frames[1].stamp + 0.001]
+    (folder / 'groundtruth.txt').write_text(''.join(gt))
+    ns = '/test_player_skip'
+    cap = Capture(rospy, ns, 'test_player_skip')
+    player = start_node('play_tum', name='test_player_skip', params=player_params(
+        ns, str(folder), mode='realtime', camera_frame='test_player_cam_skip'))
+    try:
+        wait_for(lambda: cap.done is True, 60, what='the player to finish')
+        expected = [rospy.Time.from_sec(f.stamp).to_nsec() for f in (frames[2], frames[3], frames[5])]
+        assert cap.cloud_order == expected
+        log = player.log()
+        assert '6 frames, 2 without a ground-truth pose (skipped)' in log
+        assert 'missing.png' in log and 'cannot be read' in log
+        assert player.running()
+    finally:
+        cap.close()
+
+
+def test_missing_folder_is_a_clear_error(rospy_node, start_node, tmp_path):
+    player = start_node('play_tum', name='test_player_bad', params=dict(data=str(tmp_path / 'nothing')))
+    wait_for(lambda: not player.running(), 30, what='the player to exit')
+    assert 'is not a TUM RGB-D sequence' in player.log()
