@@ -5,6 +5,8 @@ import subprocess
 
 import pytest
 
+from conftest import _node_executable
+
 from yolo_store.evaluation import (EvaluationError, MapEntry, evaluate, load_entries, match,
                                    entries_from_documents, save_entries, run)
 
@@ -132,7 +134,7 @@ def test_cli_reads_the_objects_collection(mongo_server, tmp_path):
     client.close()
     truth = tmp_path / 'truth.csv'
     truth.write_text('label,x,y,z\nkeyboard,1,0,0\nmouse,1.3,0,0\n')
-    out = subprocess.run(['rosrun', 'yolo_store', 'evaluate_map', str(truth), '--uri', mongo_server.uri],
+    out = subprocess.run([_node_executable('evaluate_map'), str(truth), '--uri', mongo_server.uri],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     first = out.stdout.splitlines()[1].split()

@@ -4,6 +4,8 @@ import subprocess
 import numpy as np
 import pytest
 
+from conftest import _node_executable
+
 from helpers import wait_for
 from yolo_store.timing_report import (CsvWriter, TimingError, TimingRow, format_summary, load_bag, load_csv,
                                       plot, rows_of_message, run, summarize)
@@ -88,7 +90,7 @@ def test_recorder_over_a_real_master(rospy_node, tmp_path):
     from yolo_store.msg import StageTiming
     csv_path = tmp_path / 'rec.csv'
     topic = '/test_timing_report/timing'
-    proc = subprocess.Popen(['rosrun', 'yolo_store', 'timing_report', '--record', str(csv_path),
+    proc = subprocess.Popen([_node_executable('timing_report'), '--record', str(csv_path),
                              '--topic', topic], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         pub = rospy.Publisher(topic, StageTiming, queue_size=100)
