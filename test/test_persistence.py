@@ -6,79 +6,12 @@ import pytest
 
 from yolo_store.persistence import (
     BEHIND, FREE, MATCHED, NEGATIVE, NO_DEPTH, NONE, OCCLUDED, OUTSIDE, POSITIVE, SURFACE,
-    EvidenceError, EvidenceParams, ExponentialSurvival, Intrinsics, PersistenceBelief,
-    PersistenceError, PersistenceParams, WeibullSurvival, apply_evidence,
-    classify_visibility, estimate_intrinsics, survival_from_dict)
+    EvidenceError, EvidenceParams, ExponentialSurvival, FrameBuffer, Intrinsics,
+    PersistenceBelief, PersistenceError, PersistenceParams, PersistenceTracker, WeibullSurvival,
+    classify_visibility, estimate_intrinsics, prepare_frame, survival_from_dict)
 
-W, H = 640, 480
-FX, FY, CX, CY = 525.0, 525.0, 319.5, 239.5
-TABLE_Z = 0.75
-
-
-# ---------------------------------------------------------------------------
-# A ray-cast RGB-D camera over a table with boxes on it
-# ---------------------------------------------------------------------------
-
-def camera_pose(position=(0.0, 0.0, 1.2), tilt_deg=15.0, yaw_deg=0.0):
-    """map <- camera optical frame (x right, y down, z forward), looking along +x, tilted down."""
-    t, a = math.radians(tilt_deg), math.radians(yaw_deg)
-    forward = np.array([math.cos(t) * math.cos(a), math.cos(t) * math.sin(a), -math.sin(t)])
-    right = np.array([math.sin(a), -math.cos(a), 0.0])
-    down = np.cross(forward, right)
-    m = np.eye(4)
-    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = right, down, forward, position
-    return m
-
-
-def box_on_table(x, y, size):
-    size = np.asarray(size, float)
-    return np.array([x, y, TABLE_Z + size[2] / 2]), size
-
-
-def render(map_from_camera, boxes, table=((0.4, 2.6), (-1.2, 1.2)), wall_x=3.5):
-    """Organized cloud (H, W, 3) in the camera frame of a table plane, a wall and boxes.
-
-    boxes: list of (centre, size), axis-aligned in the map frame.  Pixels that hit
-    nothing (beyond the wall's extent) are NaN, as a real sensor's missing depth.
-    """
-    vv, uu = np.mgrid[0:H, 0:W].astype(np.float64)
-    rays_cam = np.stack([(uu - CX) / FX, (vv - CY) / FY, np.ones_like(uu)], axis=-1)  # z = 1
-    rot, origin = map_from_camera[:3, :3], map_from_camera[:3, 3]
-    d = rays_cam @ rot.T
-    best = np.full((H, W), np.inf)
-    with np.errstate(divide='ignore', invalid='ignore'):
-        # table top (horizontal) inside its rectangle
-        s = (TABLE_Z - origin[2]) / d[..., 2]
-        px, py = origin[0] + s * d[..., 0], origin[1] + s * d[..., 1]
-        ok = (s > 0) & (px >= table[0][0]) & (px <= table[0][1]) & (py >= table[1][0]) & (py <= table[1][1])
-        best = np.where(ok & (s < best), s, best)
-        # floor and wall
-        s = (0.0 - origin[2]) / d[..., 2]
-        best = np.where((s > 0) & (s < best), s, best)
-        s = (wall_x - origin[0]) / d[..., 0]
-        pz = origin[2] + s * d[..., 2]
-        best = np.where((s > 0) & (pz < 2.5) & (s < best), s, best)
-        for centre, size in boxes:
-            lo, hi = np.asarray(centre) - np.asarray(size) / 2, np.asarray(centre) + np.asarray(size) / 2
-            t1 = (lo - origin) / d
-            t2 = (hi - origin) / d
-            tnear = np.nanmax(np.minimum(t1, t2), axis=-1)
-            tfar = np.nanmin(np.maximum(t1, t2), axis=-1)
-            hit = (tnear <= tfar) & (tnear > 0)
-            best = np.where(hit & (tnear < best), tnear, best)
-    best[~np.isfinite(best)] = np.nan
-    return (rays_cam * best[..., None]).astype(np.float32)  # depth z = s since ray z = 1
-
-
-CUP = box_on_table(1.8, 0.0, (0.08, 0.08, 0.12))
-BOTTLE = box_on_table(1.8, 0.45, (0.07, 0.07, 0.25))
-VASE = box_on_table(1.9, -0.45, (0.12, 0.12, 0.2))
-# A cereal box on the table between the camera and the vase.
-OCCLUDER = box_on_table(1.1, -0.45 * 1.1 / 1.9, (0.1, 0.25, 0.35))
-
-
-def arrays(objs):
-    return np.array([c for c, _ in objs]), np.array([s for _, s in objs])
+from rendered_scene import (
+    BOTTLE, CUP, CX, CY, FX, FY, H, OCCLUDER, VASE, W, arrays, box_on_table, camera_pose, render)
 
 
 # ---------------------------------------------------------------------------
@@ -298,61 +231,102 @@ def test_filter_bad_input_is_named():
 # ---------------------------------------------------------------------------
 
 FRAME_DT = 0.5  # s between processed clouds
+T0_NS = 1700000000 * 10**9
 
 
-def run_sequence(objects, frames, params=PersistenceParams()):
-    """Play frames through evidence + filter the way the map node does.
+def map_object(oid, box, t_ns):
+    return {'id': oid, 'position': tuple(box[0]), 'size': tuple(box[1]),
+            'first_seen_ns': t_ns, 'last_seen_ns': t_ns}
 
-    objects: list of dicts with 'centre', 'size', 'belief' (created by the caller);
-    frames: list of (scene boxes, indices of objects matched, new objects to add).
-    Returns per-frame lists of probabilities and the frame each object was removed in.
+
+def run_sequence(objects, frames, tracker):
+    """Play frames through ``PersistenceTracker.step`` the way the map node does.
+
+    objects: the live map (dicts with id, position, size); frames: lists of
+    (scene boxes, ids matched by a detection, objects the fusion created from this
+    frame's boxes).  Returns per-frame {id: probability} and {id: frame it left}.
     """
-    removed_at = {}
-    history = []
-    for f, (scene, matched, added) in enumerate(frames):
-        t = 100.0 + f * FRAME_DT
-        for centre, size in added:
-            objects.append({'centre': centre, 'size': size, 'belief': params.new_belief(t)})
-            matched = list(matched) + [len(objects) - 1]
+    removed_at, history = {}, []
+    for f, (scene, matched, created) in enumerate(frames):
+        t_ns = T0_NS + int(f * FRAME_DT * 1e9)
+        for oid, box in created:
+            objects.append(map_object(oid, box, t_ns))
+        matched = list(matched) + [oid for oid, _ in created]
         pose = camera_pose(position=(0.02 * math.sin(f), 0.0, 1.2), tilt_deg=15 + math.cos(f))
-        live = [i for i in range(len(objects)) if i not in removed_at]
-        centres = np.array([objects[i]['centre'] for i in live]).reshape(-1, 3)
-        sizes = np.array([objects[i]['size'] for i in live]).reshape(-1, 3)
-        vis = classify_visibility(centres, sizes, render(pose, scene), pose,
-                                  matched=[live.index(i) for i in matched if i in live])
-        gone = apply_evidence([objects[i]['belief'] for i in live], vis, t, params.removal_threshold)
-        for j in gone:
-            removed_at[live[j]] = f
-        history.append([objects[i]['belief'].probability(t) for i in range(len(objects))])
+        frame = prepare_frame(t_ns, render(pose, scene), pose)
+        _, gone = tracker.step(objects, frame, matched)
+        for oid in gone:
+            removed_at[oid] = f
+        objects[:] = [o for o in objects if o['id'] not in gone]
+        history.append({o['id']: tracker.probability(o, frame.t) for o in objects})
     return history, removed_at
 
 
 def test_removed_object_leaves_within_n_frames_occluded_one_stays():
-    params = PersistenceParams()
-    objects = [{'centre': c, 'size': s, 'belief': params.new_belief(100.0)} for c, s in (CUP, BOTTLE, VASE)]
-    seen = [([CUP, BOTTLE, VASE], [0, 1, 2], [])] * 10
+    tracker = PersistenceTracker()
+    objects = [map_object(i, box, T0_NS) for i, box in ((1, CUP), (2, BOTTLE), (3, VASE))]
+    seen = [([CUP, BOTTLE, VASE], [1, 2, 3], [])] * 10
     # From frame 10 the cup is gone and a cereal box hides the vase (still there).
-    after = [([BOTTLE, VASE, OCCLUDER], [1], [])] * 20
-    history, removed_at = run_sequence(objects, seen + after, params)
-    assert list(removed_at) == [0], 'only the cup leaves the map'
-    assert 10 <= removed_at[0] <= 10 + 6, 'the cup leaves within 6 frames of being seen empty'
-    assert history[removed_at[0]][0] < params.removal_threshold
-    assert min(h[2] for h in history) > 0.9, 'the occluded vase keeps its belief'
-    assert min(h[1] for h in history) > 0.99
+    after = [([BOTTLE, VASE, OCCLUDER], [2], [])] * 20
+    history, removed_at = run_sequence(objects, seen + after, tracker)
+    assert list(removed_at) == [1], 'only the cup leaves the map'
+    assert 10 <= removed_at[1] <= 10 + 6, 'the cup leaves within 6 frames of being seen empty'
+    assert history[removed_at[1] - 1][1] < 0.9, 'its belief was falling before'
+    assert min(h[3] for h in history) > 0.9, 'the occluded vase keeps its belief'
+    assert min(h[2] for h in history) > 0.99
+    assert sorted(o['id'] for o in objects) == [2, 3] and 1 not in tracker.beliefs
 
 
 def test_moved_object_old_place_negative_new_place_positive():
-    params = PersistenceParams()
+    tracker = PersistenceTracker()
     cup_b = box_on_table(1.6, 0.25, (0.08, 0.08, 0.12))
-    objects = [{'centre': c, 'size': s, 'belief': params.new_belief(100.0)} for c, s in (CUP, BOTTLE)]
-    before = [([CUP, BOTTLE], [0, 1], [])] * 8
+    objects = [map_object(i, box, T0_NS) for i, box in ((1, CUP), (2, BOTTLE))]
+    before = [([CUP, BOTTLE], [1, 2], [])] * 8
     # Moved by hand to B: the detection at B makes a new object (the fusion's job),
     # from then on it is matched there, and nothing matches the old place.
-    moved = [([cup_b, BOTTLE], [1], [cup_b])] + [([cup_b, BOTTLE], [1, 2], [])] * 15
-    history, removed_at = run_sequence(objects, before + moved, params)
-    assert list(removed_at) == [0] and removed_at[0] <= 8 + 6
-    remaining = [i for i in range(len(objects)) if i not in removed_at]
-    cups = [objects[i] for i in remaining if objects[i]['size'][2] == 0.12]
-    assert len(cups) == 1
-    np.testing.assert_allclose(cups[0]['centre'], cup_b[0])
-    assert history[-1][2] > 0.99
+    moved = [([cup_b, BOTTLE], [2], [(3, cup_b)])] + [([cup_b, BOTTLE], [2, 3], [])] * 15
+    history, removed_at = run_sequence(objects, before + moved, tracker)
+    assert list(removed_at) == [1] and removed_at[1] <= 8 + 6
+    cups = [o for o in objects if o['size'][2] == 0.12]
+    assert [o['id'] for o in cups] == [3]
+    np.testing.assert_allclose(cups[0]['position'], cup_b[0])
+    assert history[-1][3] > 0.99
+
+
+def test_tracker_restores_beliefs_from_documents_and_creates_missing_ones():
+    tracker = PersistenceTracker()
+    t_ns = T0_NS
+    obj = map_object(7, CUP, t_ns)
+    obj['last_seen_ns'] = t_ns + 60 * 10**9
+    # No stored belief: created at first_seen with a detection at last_seen (60 s later):
+    # E S(60) = 0.81 e^(-1/60) = 0.796612, L = 0.05 * 0.9 * (1 - e^(-1/60)) = 0.000744
+    assert tracker.probability(obj) == pytest.approx(0.796612 / (0.796612 + 0.000744), abs=1e-6)
+    assert tracker.beliefs[7].n == 2 and tracker.beliefs[7].t_last == pytest.approx(t_ns * 1e-9 + 60)
+    pose = camera_pose()
+    frame = prepare_frame(t_ns + 61 * 10**9, render(pose, []), pose)
+    vis, gone = tracker.step([obj], frame, [])
+    assert vis.reason == [FREE] and gone == []
+    doc = dict(obj, **tracker.document_fields(obj, frame.t))
+    assert 0 < doc['belief'] < 1
+    again = PersistenceTracker()
+    again.restore([doc])
+    assert again.probability(doc, frame.t) == doc['belief']
+    assert again.beliefs[7].to_dict() == tracker.beliefs[7].to_dict()
+
+
+def test_frame_buffer_pairs_arrays_with_their_clouds():
+    pose = camera_pose()
+    xyz = render(pose, [CUP])
+    buf = FrameBuffer(max_frames=3)
+    for s in (10, 20, 30, 40):
+        buf.put(prepare_frame(s, xyz, pose))
+    assert len(buf) == 3 and buf.pop(10) is None   # dropped: only the newest 3 are kept
+    f = buf.pop(30)
+    assert f.stamp_ns == 30 and f.depth.shape == (H, W) and f.depth.dtype == np.float32
+    assert f.intrinsics.fx == pytest.approx(FX, rel=1e-4)
+    assert buf.pop(20) is None and len(buf) == 1     # older than a popped one: gone
+    # A depth-only frame classifies like the full cloud.
+    centres, sizes = arrays([CUP, BOTTLE])
+    a = classify_visibility(centres, sizes, f.depth, pose, intrinsics=f.intrinsics)
+    b = classify_visibility(centres, sizes, xyz, pose)
+    assert a.reason == b.reason == [SURFACE, FREE]

@@ -221,7 +221,8 @@ def classify_visibility(centres, sizes, xyz, map_from_camera, matched=None,
     """Evidence for each map object from one organized cloud.
 
     centres, sizes: (N, 3) object centres and extents in the map frame.
-    xyz: organized cloud (H, W, 3) in the camera frame, NaN = no point.
+    xyz: organized cloud (H, W, 3) in the camera frame, NaN = no point (or its
+        depth image (H, W) when ``intrinsics`` are given, see ``prepare_frame``).
     map_from_camera: 4x4 pose of the camera in the map at the cloud's stamp.
     matched: indices (or a boolean mask) of the objects a detection of this frame
         matched; they get positive evidence wherever they are.
@@ -245,13 +246,18 @@ def classify_visibility(centres, sizes, xyz, map_from_camera, matched=None,
         raise EvidenceError('object centres and sizes must be finite')
     n = len(centres)
     xyz = np.asarray(xyz)
-    if xyz.ndim != 3 or xyz.shape[2] != 3:
-        raise EvidenceError('organized cloud must have shape (H, W, 3), got %s' % (xyz.shape,))
+    if xyz.ndim == 2 and intrinsics is not None:
+        depth = xyz                     # a depth image (z, m) with given intrinsics
+    elif xyz.ndim == 3 and xyz.shape[2] == 3:
+        depth = xyz[..., 2]
+    else:
+        raise EvidenceError('organized cloud must have shape (H, W, 3) (or a depth image (H, W) '
+                            'with intrinsics), got %s' % (xyz.shape,))
     m = np.asarray(map_from_camera, dtype=np.float64)
     if m.shape != (4, 4) or not np.isfinite(m).all():
         raise EvidenceError('map_from_camera must be a finite 4x4 matrix')
     mask = _matched_mask(matched, n)
-    h, w = xyz.shape[:2]
+    h, w = depth.shape
     if intrinsics is None:
         intrinsics = estimate_intrinsics(xyz)
     elif (intrinsics.width, intrinsics.height) != (w, h):
@@ -273,7 +279,6 @@ def classify_visibility(centres, sizes, xyz, map_from_camera, matched=None,
         ray_map = (cam / np.linalg.norm(cam, axis=1, keepdims=True)) @ rot
     half_ray = 0.5 * np.abs(ray_map * sizes).sum(axis=1)
     half_img = 0.5 * sizes.max(axis=1)
-    depth = xyz[..., 2]
 
     for i in range(n):
         if mask[i]:
@@ -506,20 +511,172 @@ class PersistenceParams:
         return p
 
 
-def apply_evidence(beliefs, visibility, t, removal_threshold):
-    """Update the beliefs (list aligned with the objects of ``visibility``) at time t.
+# ---------------------------------------------------------------------------
+# Per-frame bookkeeping for the map node
+# ---------------------------------------------------------------------------
 
-    Returns the indices of the objects whose belief fell below ``removal_threshold``
-    after negative evidence in this frame: they leave the map.  Objects without
-    evidence are untouched (their belief is only re-evaluated when seen again), so
-    a part of the room not looked at for a day is not emptied by the prior alone.
+@dataclass
+class Frame:
+    """What the evidence step keeps of one cloud: depth image, intrinsics, camera pose."""
+    stamp_ns: int
+    depth: np.ndarray          # (H, W) float32 z [m], NaN = none
+    intrinsics: Intrinsics
+    map_from_camera: np.ndarray
+
+    @property
+    def t(self):
+        return self.stamp_ns * 1e-9
+
+
+def prepare_frame(stamp_ns, xyz, map_from_camera, intrinsics=None):
+    """A compact ``Frame`` of an organized cloud (intrinsics estimated once, here)."""
+    xyz = np.asarray(xyz)
+    k = intrinsics if intrinsics is not None else estimate_intrinsics(xyz)
+    m = np.asarray(map_from_camera, dtype=np.float64)
+    if m.shape != (4, 4) or not np.isfinite(m).all():
+        raise EvidenceError('map_from_camera must be a finite 4x4 matrix')
+    return Frame(int(stamp_ns), np.ascontiguousarray(xyz[..., 2], dtype=np.float32), k, m)
+
+
+class FrameBuffer:
+    """The last ``max_frames`` frames by stamp, to pair a stored pom_Array with its cloud."""
+
+    def __init__(self, max_frames=10):
+        self.max_frames = max(1, int(max_frames))
+        self._frames = {}
+
+    def put(self, frame):
+        self._frames[frame.stamp_ns] = frame
+        while len(self._frames) > self.max_frames:
+            del self._frames[min(self._frames)]
+
+    def pop(self, stamp_ns):
+        """The frame of exactly this stamp (None when unknown or dropped); older ones go too."""
+        frame = self._frames.pop(int(stamp_ns), None)
+        for s in [s for s in self._frames if s < int(stamp_ns)]:
+            del self._frames[s]
+        return frame
+
+    def __len__(self):
+        return len(self._frames)
+
+
+class PersistenceTracker:
+    """Existence beliefs of the map's objects by id, updated once per processed frame.
+
+    The map node calls, for each fused pom_Array whose cloud it has as ``frame``:
+        removed = tracker.step(objects, frame, matched_ids)
+    with ``objects`` the live map objects (id, position, size: ``FusedObject`` or
+    dicts) and ``matched_ids`` the ids the array's boxes created or merged into
+    (``fusion.UpdateResult.changed``).  Arrays without a cloud (a rebuild from the
+    history) call ``tracker.detected(matched_ids, t)``.  ``removed`` are the ids whose
+    belief fell below the threshold: they leave the map.
     """
-    removed = []
-    for i, seen in visibility.observations():
-        b = beliefs[i]
-        if t < b.t_last:  # an out-of-order cloud: its evidence is stale for this object
-            continue
-        b.update(seen, t)
-        if not seen and b.probability(t) < removal_threshold:
-            removed.append(i)
-    return removed
+
+    def __init__(self, params=None, evidence=None):
+        self.params = params or PersistenceParams()
+        self.evidence = (evidence or EvidenceParams()).check()
+        self.params.new_belief(0.0)  # validates
+        self.beliefs = {}
+
+    def belief(self, obj):
+        """The belief of a map object, created from its first/last seen when it has none."""
+        oid = _object_id(obj)
+        b = self.beliefs.get(oid)
+        if b is None:
+            first = _seen_s(obj, 'first_seen')
+            last = max(first, _seen_s(obj, 'last_seen'))
+            b = self.params.new_belief(first)
+            if last > first:
+                b.update(True, last)
+            self.beliefs[oid] = b
+        return b
+
+    def detected(self, ids, t, objects_by_id=None):
+        """Positive evidence for these ids at t (new ids get a new belief created at t)."""
+        for oid in ids:
+            b = self.beliefs.get(oid)
+            if b is None and objects_by_id is not None and oid in objects_by_id:
+                b = self.belief(objects_by_id[oid])
+            if b is None:
+                self.beliefs[oid] = self.params.new_belief(t)
+            elif t >= b.t_last:
+                b.update(True, t)
+
+    def forget(self, ids):
+        """Drop the beliefs of objects that left the map (merged into another, deleted)."""
+        for oid in ids:
+            self.beliefs.pop(oid, None)
+
+    def step(self, objects, frame, matched_ids):
+        """Evidence of one frame for ``objects``; returns (Visibility, removed ids)."""
+        objects = list(objects)
+        t = frame.t
+        by_id = {_object_id(o): o for o in objects}
+        self.detected(matched_ids, t, by_id)
+        if not objects:
+            return classify_visibility(np.zeros((0, 3)), np.zeros((0, 3)), frame.depth,
+                                       frame.map_from_camera, None, frame.intrinsics,
+                                       self.evidence), []
+        ids = list(by_id)
+        centres = np.array([_vec(by_id[i], 'position') for i in ids])
+        sizes = np.array([_vec(by_id[i], 'size') for i in ids])
+        matched = set(matched_ids)
+        vis = classify_visibility(centres, sizes, frame.depth, frame.map_from_camera,
+                                  [j for j, i in enumerate(ids) if i in matched],
+                                  frame.intrinsics, self.evidence)
+        removed = []
+        for j in np.flatnonzero(vis.evidence < 0):
+            b = self.belief(by_id[ids[j]])
+            if t < b.t_last:
+                continue  # an older cloud than this object's last observation
+            b.update(False, t)
+            if b.probability(t) < self.params.removal_threshold:
+                removed.append(ids[j])
+        self.forget(removed)
+        return vis, removed
+
+    def probability(self, obj, t=None):
+        """P(still there) of a map object at t (default: its last observation)."""
+        b = self.belief(obj)
+        return b.probability(None if t is None or t < b.t_last else t)
+
+    def document_fields(self, obj, t=None):
+        """Fields to store with the object's document in the ``objects`` collection."""
+        b = self.belief(obj)
+        return {'belief': b.probability(None if t is None or t < b.t_last else t),
+                'persistence': b.to_dict()}
+
+    def restore(self, documents):
+        """Beliefs from stored object documents (those without one are created lazily)."""
+        for d in documents:
+            if d.get('persistence'):
+                self.beliefs[_object_id(d)] = PersistenceBelief.from_dict(d['persistence'])
+
+
+def _get(obj, name, default=None):
+    if isinstance(obj, dict):
+        return obj.get(name, default)
+    return getattr(obj, name, default)
+
+
+def _object_id(obj):
+    v = _get(obj, 'id')
+    return int(_get(obj, 'object_id') if v is None else v)
+
+
+def _vec(obj, name):
+    v = _get(obj, name)
+    if isinstance(v, dict):
+        v = (v['x'], v['y'], v['z'])
+    elif hasattr(v, 'x'):
+        v = (v.x, v.y, v.z)
+    return np.asarray(v, dtype=np.float64).reshape(3)
+
+
+def _seen_s(obj, name):
+    ns = _get(obj, name + '_ns')
+    if ns is not None:
+        return int(ns) * 1e-9
+    v = _get(obj, name, 0.0)
+    return v.to_sec() if hasattr(v, 'to_sec') else float(v)
