@@ -1,0 +1,12 @@
+# Parameters of the detector node (node name "yolo"); see README "detector".
+model: yolov3-tiny.onnx       # .onnx, or a darknet .cfg with weights; relative names are also looked up in $YOLO_STORE_MODELS
+weights: ""                   # darknet .weights when model is a .cfg (converted in memory at start)
+names: ""                     # class names file; "" = names stored in the model, else coco.names beside it
+input_width: 416              # network input, a multiple of 32; 416x320 fits 4:3 cameras
+input_height: 320
+confidence_threshold: 0.35    # objectness x class probability (the thesis value)
+nms_iou: 0.45                 # boxes of one class overlapping more than this are merged
+threads: 2                    # onnxruntime threads
+classes: []                   # report only these classes (darknet or COCO spellings); [] = all
+exclude_classes: []           # never report these classes
+image_topic: ""               # subscribe to this image topic and publish ~bounding_boxes; "" = service only
