@@ -280,32 +280,29 @@ def classify_visibility(centres, sizes, xyz, map_from_camera, matched=None,
     half_ray = 0.5 * np.abs(ray_map * sizes).sum(axis=1)
     half_img = 0.5 * sizes.max(axis=1)
 
+    b = p.border_px
+    evidence[mask] = POSITIVE
+    in_front = ~mask & (z > p.min_range)
+    with np.errstate(invalid='ignore'):
+        in_view = in_front & (u >= b - 0.5) & (u < w - 0.5 - b) & (v >= b - 0.5) & (v < h - 0.5 - b)
     for i in range(n):
-        if mask[i]:
-            evidence[i], reason[i] = POSITIVE, MATCHED
-            continue
-        if not (z[i] > p.min_range):
-            reason[i] = BEHIND
-            continue
-        ui, vi = u[i], v[i]
-        b = p.border_px
-        if not (b - 0.5 <= ui < w - 0.5 - b and b - 0.5 <= vi < h - 0.5 - b):
-            reason[i] = OUTSIDE
-            continue
-        c, r = int(round(ui)), int(round(vi))
-        proj_half = intrinsics.fx * half_img[i] / z[i]
-        k = int(np.clip(round(p.window_fraction * proj_half), p.window_min_px, p.window_max_px))
+        reason[i] = MATCHED if mask[i] else BEHIND if not in_front[i] else SURFACE if in_view[i] else OUTSIDE
+    # Only the objects in view need their depth window (a Python loop over few objects).
+    proj_half = intrinsics.fx * half_img / np.where(in_view, z, 1.0)
+    radius = np.clip(np.round(p.window_fraction * proj_half), p.window_min_px, p.window_max_px)
+    far = z + p.size_factor * half_ray + p.margin
+    near = z - half_ray - p.margin
+    for i in np.flatnonzero(in_view):
+        c, r, k = int(round(u[i])), int(round(v[i])), int(radius[i])
         win = depth[max(0, r - k):r + k + 1, max(0, c - k):c + k + 1]
         vals = win[np.isfinite(win) & (win > 0)]
         if vals.size < max(1, p.min_valid_fraction * win.size):
             reason[i] = NO_DEPTH
             continue
-        measured[i] = float(np.median(vals))
-        far = z[i] + p.size_factor * half_ray[i] + p.margin
-        near = z[i] - half_ray[i] - p.margin
-        if np.count_nonzero(vals < near) >= p.occluded_fraction * vals.size:
+        measured[i] = float(np.partition(vals, vals.size // 2)[vals.size // 2])  # (upper) median
+        if np.count_nonzero(vals < near[i]) >= p.occluded_fraction * vals.size:
             reason[i] = OCCLUDED
-        elif np.count_nonzero(vals > far) >= p.free_fraction * vals.size:
+        elif np.count_nonzero(vals > far[i]) >= p.free_fraction * vals.size:
             evidence[i], reason[i] = NEGATIVE, FREE
     return Visibility(evidence, reason, z, measured, u, v)
 
