@@ -269,8 +269,9 @@ def test_cluster_removes_the_support_surface_below_the_object():
            int(CX + 0.1 * F / 4) + 5, int(CY + 1.0 * F / 4) + 5)           # 5 px margin of floor
     r = lifting.lift_cluster(xyz, box, MAP_FROM_OPTICAL)
     assert r.ok and not r.lying
-    assert r.size[2] == pytest.approx(0.2, rel=0.06)                          # floor to top
-    assert r.size[1] == pytest.approx(0.2, rel=0.06)                          # floor beside not included
+    f = 1 - 2 * LiftParams().extent_percentile / 100
+    assert f * 0.2 - 0.01 <= r.size[2] <= 0.2 + 0.01                         # floor to top
+    assert r.size[1] == pytest.approx(f * 0.2, abs=0.01)                      # floor beside not included
     assert r.centre == pytest.approx([4.1, 0.0, 0.1], abs=0.015)
 
 

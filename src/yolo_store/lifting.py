@@ -39,7 +39,7 @@ class LiftParams:
     lying_height: float = 0.05    # lz of a lying object [m]
     box_shrink: float = 0.1       # cluster: fraction of the box cut off on each side
     cluster_gap: float = 0.04     # cluster: depth gap separating clusters [m]
-    extent_percentile: float = 2.0  # cluster: robust extents from P to 100-P
+    extent_percentile: float = 5.0  # cluster: robust extents from P to 100-P
     support_tolerance: float = 0.015  # cluster: points this close above the lowest layer are support [m]
     min_points: int = 10          # cluster: fewer valid points -> box dropped
 
