@@ -1,0 +1,79 @@
+#!/usr/bin/env python3
+"""Detector latency on recorded 640x480 frames (TUM fr1_desk), YOLOv3-tiny.
+
+Prints ``name: value`` lines: ``detector_ms_median_<W>x<H>_t<threads>`` for the whole
+``Detector.detect`` (letterbox, onnxruntime, decoding, NMS) at 320x320, 416x320 and
+416x416 with 1 and 2 threads, the pre/post-processing share at 416x320, and
+``darknet_c_ms_median_416x416``: Debian's original darknet (libdarknet.so, same cfg and
+weights, same frames) for the ratio. Goal: <= 25 ms at 416x320 with 2 threads.
+"""
+import contextlib
+import os
+import sys
+import time
+
+import numpy as np
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(REPO, 'src'))
+
+from yolo_store import darknet  # noqa: E402
+from yolo_store.detector import Detector  # noqa: E402
+from yolo_store.tum import load_rgb, read_frames  # noqa: E402
+
+FRAMES = os.path.join(REPO, '..', 'shared', 'data', 'tum_fr1_desk')
+N_FRAMES = 40
+N_DARKNET = 6
+
+
+def median_ms(fn, items, warmup=3):
+    for item in items[:warmup]:
+        fn(item)
+    times = []
+    for item in items:
+        t = time.perf_counter()
+        fn(item)
+        times.append(time.perf_counter() - t)
+    return 1000.0 * float(np.median(times))
+
+
+@contextlib.contextmanager
+def quiet_stderr():
+    # libdarknet prints its layer table on fd 2
+    saved = os.dup(2)
+    with open(os.devnull, 'w') as null:
+        os.dup2(null.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+
+
+def main():
+    frames = read_frames(FRAMES)
+    if not frames:
+        sys.exit('no frames in %s' % FRAMES)
+    step = max(1, len(frames) // N_FRAMES)
+    images = [load_rgb(f.rgb_path) for f in frames[::step][:N_FRAMES]]
+    assert images[0].shape == (480, 640, 3)
+
+    for width, height in ((320, 320), (416, 320), (416, 416)):
+        for threads in (1, 2):
+            detector = Detector(input_size=(width, height), threads=threads)
+            print('detector_ms_median_%dx%d_t%d: %.1f'
+                  % (width, height, threads, median_ms(detector.detect, images)), flush=True)
+
+    detector = Detector(input_size=(416, 320), threads=2)
+    print('detector_preprocess_ms_median_416x320: %.2f' % median_ms(detector.letterbox, images), flush=True)
+
+    models = os.environ.get('YOLO_STORE_MODELS', os.path.join(REPO, '.build', 'models'))
+    with quiet_stderr():
+        ref = darknet.LibDarknet(os.path.join(models, 'yolov3-tiny.cfg'),
+                                 os.path.join(models, 'yolov3-tiny.weights'), 416, 416)
+        ms = median_ms(lambda rgb: ref.detect(rgb, thresh=0.35), images[:N_DARKNET], warmup=1)
+    print('darknet_c_ms_median_416x416: %.1f' % ms, flush=True)
+
+
+if __name__ == '__main__':
+    main()
