@@ -317,7 +317,7 @@ def test_tracker_restores_beliefs_from_documents_and_creates_missing_ones():
 def test_frame_buffer_pairs_arrays_with_their_clouds():
     pose = camera_pose()
     xyz = render(pose, [CUP])
-    buf = FrameBuffer(max_frames=3)
+    buf = FrameBuffer(max_frames=3, max_age_s=1.0)
     for s in (10, 20, 30, 40):
         buf.put(prepare_frame(s, xyz, pose))
     assert len(buf) == 3 and buf.pop(10) is None   # dropped: only the newest 3 are kept
@@ -325,8 +325,17 @@ def test_frame_buffer_pairs_arrays_with_their_clouds():
     assert f.stamp_ns == 30 and f.depth.shape == (H, W) and f.depth.dtype == np.float32
     assert f.intrinsics.fx == pytest.approx(FX, rel=1e-4)
     assert buf.pop(20) is None and len(buf) == 1     # older than a popped one: gone
+    buf.put(prepare_frame(1000000045, xyz, pose))   # 1 s after 45: frames before that go
+    assert len(buf) == 1 and buf.pop(40) is None
     # A depth-only frame classifies like the full cloud.
     centres, sizes = arrays([CUP, BOTTLE])
     a = classify_visibility(centres, sizes, f.depth, pose, intrinsics=f.intrinsics)
     b = classify_visibility(centres, sizes, xyz, pose)
     assert a.reason == b.reason == [SURFACE, FREE]
+    # Half resolution: a quarter of the memory, the same classification.
+    half = prepare_frame(30, xyz, pose, downsample=2)
+    assert half.depth.shape == (H // 2, W // 2)
+    assert (half.intrinsics.fx, half.intrinsics.cx) == pytest.approx((FX / 2, CX / 2), rel=1e-4)
+    c = classify_visibility(centres, sizes, half.depth, pose, intrinsics=half.intrinsics)
+    assert c.reason == [SURFACE, FREE]
+    np.testing.assert_allclose(c.u * 2, a.u, atol=0.1)

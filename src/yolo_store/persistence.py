@@ -525,25 +525,43 @@ class Frame:
         return self.stamp_ns * 1e-9
 
 
-def prepare_frame(stamp_ns, xyz, map_from_camera, intrinsics=None):
-    """A compact ``Frame`` of an organized cloud (intrinsics estimated once, here)."""
+def prepare_frame(stamp_ns, xyz, map_from_camera, intrinsics=None, downsample=1):
+    """A compact ``Frame`` of an organized cloud (intrinsics estimated once, here).
+
+    ``downsample`` s > 1 keeps every s-th pixel of every s-th row (s*s times less
+    memory for a buffer of frames); the intrinsics are scaled to match.
+    """
     xyz = np.asarray(xyz)
     k = intrinsics if intrinsics is not None else estimate_intrinsics(xyz)
     m = np.asarray(map_from_camera, dtype=np.float64)
     if m.shape != (4, 4) or not np.isfinite(m).all():
         raise EvidenceError('map_from_camera must be a finite 4x4 matrix')
-    return Frame(int(stamp_ns), np.ascontiguousarray(xyz[..., 2], dtype=np.float32), k, m)
+    s = int(downsample)
+    if s < 1:
+        raise EvidenceError('downsample must be >= 1, got %r' % (downsample,))
+    depth = xyz[::s, ::s, 2] if xyz.ndim == 3 else xyz[::s, ::s]
+    if s > 1:  # pixel u' = u / s
+        h, w = depth.shape
+        k = Intrinsics(k.fx / s, k.fy / s, k.cx / s, k.cy / s, w, h, k.rms_px / s)
+    return Frame(int(stamp_ns), np.ascontiguousarray(depth, dtype=np.float32), k, m)
 
 
 class FrameBuffer:
-    """The last ``max_frames`` frames by stamp, to pair a stored pom_Array with its cloud."""
+    """Recent frames by stamp, to pair a stored pom_Array (its stamp) with its cloud.
 
-    def __init__(self, max_frames=10):
+    Keeps at most ``max_frames`` and none older than ``max_age_s`` before the newest.
+    """
+
+    def __init__(self, max_frames=60, max_age_s=5.0):
         self.max_frames = max(1, int(max_frames))
+        self.max_age_ns = int(float(max_age_s) * 1e9)
         self._frames = {}
 
     def put(self, frame):
         self._frames[frame.stamp_ns] = frame
+        newest = max(self._frames)
+        for s in [s for s in self._frames if s < newest - self.max_age_ns]:
+            del self._frames[s]
         while len(self._frames) > self.max_frames:
             del self._frames[min(self._frames)]
 
