@@ -33,6 +33,12 @@ FUSION_PARAMS = ('confidence_threshold', 'excluded_classes', 'sphere_classes', '
 DB_ERRORS = (pymongo.errors.PyMongoError, OSError)
 
 
+def short_error(error):
+    # pymongo appends its whole topology description; the first part says what happened.
+    text = str(error).split(', Timeout:')[0].split(' (configured timeouts')[0]
+    return text if len(text) < 200 else text[:197] + '...'
+
+
 def ns_to_time(ns):
     return rospy.Time(int(ns // 1000000000), int(ns % 1000000000))
 
@@ -107,7 +113,7 @@ class ObjectMapNode:
                 state, docs = self.map_store.load() if self.persist else (None, [])
                 break
             except DB_ERRORS as e:
-                rospy.logwarn_throttle(10, 'object_map: database %s not reachable (%s); retrying' % (self.uri, e))
+                rospy.logwarn_throttle(10, 'object_map: database %s not reachable (%s); retrying' % (self.uri, short_error(e)))
                 rospy.sleep(self.retry_s)
         else:
             return
@@ -179,7 +185,7 @@ class ObjectMapNode:
             else:
                 self.map_store.save(state, docs, removed)
         except DB_ERRORS as e:
-            rospy.logwarn_throttle(10, 'object_map: could not save the map (%s); will retry' % e)
+            rospy.logwarn_throttle(10, 'object_map: could not save the map (%s); will retry' % short_error(e))
             return
         self._pending = UpdateResult()
         self._rewrite = False
@@ -207,7 +213,7 @@ class ObjectMapNode:
             try:
                 fused = self.update_once()
             except DB_ERRORS as e:
-                rospy.logwarn_throttle(10, 'object_map: database %s not reachable (%s); retrying' % (self.uri, e))
+                rospy.logwarn_throttle(10, 'object_map: database %s not reachable (%s); retrying' % (self.uri, short_error(e)))
                 fused = 0
                 time.sleep(min(period, self.retry_s))
             if fused >= self.max_arrays_per_update:

@@ -1,0 +1,188 @@
+"""The object_map node over a real master and a real database server, with the boxes of
+real detections (TUM fr1_desk through the detector and lifting): the fused map, its
+markers, and the same map after kill -9 of the node and the server."""
+import re
+
+import pymongo
+import pytest
+import rospy
+from visualization_msgs.msg import Marker, MarkerArray
+
+from helpers import wait_for
+from tum_detections import tum_pom_arrays
+from yolo_store.fusion import FusionConfig, fuse_all
+from yolo_store.map_store import MapStore
+from yolo_store.msg import pom_Array
+from yolo_store.srv import GetObjects
+from yolo_store.store import MessageStore
+
+SHAPE_OF_TYPE = {Marker.CUBE: 'cube', Marker.SPHERE: 'sphere', Marker.CYLINDER: 'cylinder'}
+COLOUR_OF_SHAPE = {'cube': (0.0, 0.8, 0.0), 'sphere': (0.9, 0.0, 0.0), 'cylinder': (0.0, 0.2, 1.0)}
+
+
+@pytest.fixture(scope='module')
+def real_arrays():
+    arrays = tum_pom_arrays(step=2)
+    assert len(arrays) > 250
+    return arrays
+
+
+class MarkerListener:
+    def __init__(self, topic):
+        self.arrays = []
+        self.sub = rospy.Subscriber(topic, MarkerArray, self.arrays.append, queue_size=50)
+
+    def latest(self):
+        return self.arrays[-1] if self.arrays else None
+
+    def close(self):
+        self.sub.unregister()
+
+
+def shown(array):
+    """(ns, id) -> marker of the ADDed markers of a MarkerArray."""
+    return {(m.ns, m.id): m for m in array.markers if m.action == Marker.ADD}
+
+
+def marker_key(m):
+    p, s, c = m.pose.position, m.scale, m.color
+    return (m.type, m.header.frame_id, p.x, p.y, p.z, s.x, s.y, s.z, c.r, c.g, c.b, c.a, m.text)
+
+
+def store_arrays(store, arrays):
+    ids = [store.insert(a) for a in arrays]
+    assert ids == list(range(ids[0], ids[0] + len(arrays)))
+    return ids
+
+
+def full_refusion(uri, config=None):
+    """The thesis's way: every stored message from the database, fused from scratch."""
+    store = MessageStore(uri)
+    try:
+        return fuse_all(list(store.iter_all(as_messages=True)), config)
+    finally:
+        store.close()
+
+
+def get_objects(service):
+    rospy.wait_for_service(service, timeout=20)
+    return rospy.ServiceProxy(service, GetObjects)().objects
+
+
+def assert_same_objects(msgs, fused):
+    objs = fused.objects()
+    assert [m.id for m in msgs] == [o.id for o in objs]
+    for m, o in zip(msgs, objs):
+        assert m.label == o.label and m.weight == o.weight and m.times_seen == o.times_seen
+        assert (m.position.x, m.position.y, m.position.z) == o.position   # exact
+        assert (m.size.x, m.size.y, m.size.z) == o.size
+        assert m.shape == fused.shape_of(o)
+
+
+def map_ready(listener, n_objects):
+    a = listener.latest()
+    return a is not None and len(shown(a)) == 2 * n_objects and a
+
+
+def test_map_of_real_boxes_and_the_same_markers_after_kill9_of_node_and_server(
+        start_node, mongo_server, real_arrays):
+    first, later = real_arrays[:200], real_arrays[200:]
+    store = MessageStore(mongo_server.uri)
+    ids = store_arrays(store, first)
+
+    listener = MarkerListener('/t_map1/markers')
+    params = dict(mongodb_uri=mongo_server.uri, poll_rate=5.0, publish_rate=2.0)
+    remaps = {'/yolo_store/markers': '/t_map1/markers', '/yolo_store/pom_array': '/t_map1/pom_array'}
+    node = start_node('object_map_node', name='t_map1', params=params, remaps=remaps)
+    wait_for(lambda: 'through message_id %d' % ids[-1] in node.log(), 60, what='the map node to fuse all arrays')
+
+    # The map equals a full re-fusion of the stored history from scratch, exactly.
+    expected = full_refusion(mongo_server.uri)
+    objects = get_objects('/t_map1/get_objects')
+    assert_same_objects(objects, expected)
+    assert 10 <= len(objects) < sum(len(a.msgs) for a in first) / 3     # fused, not one per box
+    stored_labels = {m.label.name for a in first for m in a.msgs if m.label.confidence >= 0.35}
+    assert {o.label for o in objects} <= stored_labels - {'person'}
+    assert {o.label for o in objects} >= {'keyboard', 'tvmonitor', 'laptop'}
+    assert sum(o.weight for o in objects) == sum(1 for a in first for m in a.msgs
+                                                 if m.label.confidence >= 0.35 and m.label.name != 'person')
+
+    # Markers: one shape and one label per object, ids = object ids, colours by shape.
+    markers = wait_for(lambda: map_ready(listener, len(objects)), 10, what='the full MarkerArray')
+    by_key = shown(markers)
+    for o in objects:
+        body, text = by_key[('objects', o.id)], by_key[('labels', o.id)]
+        assert SHAPE_OF_TYPE[body.type] == o.shape
+        assert (body.color.r, body.color.g, body.color.b) == pytest.approx(COLOUR_OF_SHAPE[o.shape], abs=1e-6)
+        assert (body.pose.position.x, body.pose.position.y) == (o.position.x, o.position.y)
+        assert text.type == Marker.TEXT_VIEW_FACING and text.text == '%s (%g)' % (o.label, o.weight)
+        assert text.pose.position.z > body.pose.position.z
+        assert body.header.frame_id == 'map'
+
+    # The objects collection holds the same map, and the last fused message_id.
+    state, docs = MapStore(mongo_server.uri).load()
+    assert state['last_message_id'] == ids[-1]
+    assert sorted(d['object_id'] for d in docs) == [o.id for o in objects]
+
+    # kill -9 both; the restarted node restores the map without re-reading the history.
+    before = {k: marker_key(m) for k, m in by_key.items()}
+    node.kill9()
+    mongo_server.kill()
+    mongo_server.start()
+    n_log = len(node.log())
+    del listener.arrays[:]
+    node.start()
+    wait_for(lambda: 'restored %d objects fused through message_id %d' % (len(objects), ids[-1])
+             in node.log()[n_log:], 30, what='the restored map')
+    after = wait_for(lambda: map_ready(listener, len(objects)), 10, what='the restored MarkerArray')
+    after = {k: marker_key(m) for k, m in shown(after).items()}
+    assert after.keys() == before.keys()
+    for k in before:
+        assert after[k][0:2] == before[k][0:2] and after[k][-1] == before[k][-1]
+        assert after[k][2:-1] == pytest.approx(before[k][2:-1], abs=1e-9)
+    assert not re.search(r'fused \d+ arrays', node.log()[n_log:]), 'the history was read again'
+
+    # New arrays after the restart: the node wakes on the topic, reads only those, and the
+    # map still equals a full re-fusion from scratch.
+    new_ids = store_arrays(store, later)
+    wake = rospy.Publisher('/t_map1/pom_array', pom_Array, queue_size=1, latch=True)
+    wake.publish(pom_Array(message_id=new_ids[-1]))
+    wait_for(lambda: 'through message_id %d' % new_ids[-1] in node.log()[n_log:], 30,
+             what='the new arrays to be fused')
+    m = re.findall(r'fused (\d+) arrays through message_id \d+ .*?; (\d+) history documents read',
+                   node.log()[n_log:])
+    assert sum(int(a) for a, _ in m) == len(later) and int(m[-1][1]) == len(later)
+    assert_same_objects(get_objects('/t_map1/get_objects'), full_refusion(mongo_server.uri))
+    wake.unregister()
+    listener.close()
+
+
+def test_bad_input_unusable_stored_map_and_a_late_database(start_node, mongo_server, real_arrays, tmp_path):
+    arrays = real_arrays[:60]
+    store = MessageStore(mongo_server.uri)
+    store_arrays(store, arrays)
+    # A document that is not a pom_Array in the middle of the history.
+    store.collection.insert_one({'message_id': 1000, 'msgs': 'garbage',
+                                 '_meta': {'stored_type': 'yolo_store/pom_Array'}})
+    top = store_arrays(store, arrays[:5])[-1]
+    # A stored map whose state disagrees with its objects (a save cut short by a kill).
+    fused = full_refusion(mongo_server.uri)
+    maps = MapStore(mongo_server.uri)
+    maps.replace_all(fused.state_document(), fused.object_documents()[1:])
+    mongo_server.kill()
+
+    # The node starts before the server is back, with one bad parameter.
+    params = dict(mongodb_uri=mongo_server.uri, poll_rate=5.0, weight_increment=-1, db_retry_s=0.5)
+    remaps = {'/yolo_store/markers': '/t_map2/markers', '/yolo_store/pom_array': '/t_map2/pom_array'}
+    node = start_node('object_map_node', name='t_map2', params=params, remaps=remaps)
+    wait_for(lambda: 'not reachable' in node.log(), 30, what='the warning about the missing server')
+    mongo_server.start()
+    wait_for(lambda: 'through message_id %d' % top in node.log(), 60, what='the rebuilt map')
+    log = node.log()
+    assert 'weight_increment must be > 0' in log
+    assert 'stored map not usable' in log and 'interrupted save' in log
+    assert 'skipping unreadable document' in log
+    assert node.running()
+    assert_same_objects(get_objects('/t_map2/get_objects'), full_refusion(mongo_server.uri, FusionConfig()))
+    state, docs = MapStore(mongo_server.uri).load()
+    assert state['last_message_id'] == top and len(docs) == state['object_count']
