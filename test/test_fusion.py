@@ -268,3 +268,36 @@ def test_class_names_in_coco_spelling_are_the_detector_labels():
     assert (o.label, o.weight, fused.shape_of(o)) == ('tvmonitor', 2.0, 'cylinder')
     with pytest.raises(FusionConfigError, match='sphere_classes must be a list'):
         FusionConfig(sphere_classes='apple')
+
+
+# ---- markers -----------------------------------------------------------------------------
+
+def test_markers_shapes_colours_labels_stable_ids_and_deletes():
+    from visualization_msgs.msg import Marker
+    from yolo_store.markers import MarkerBuilder
+    fused = FusedMap()
+    fused.update_boxes(1, [box(0.0, 0, 0, l=0.1, label='apple'), box(0.4, 0, 0, l=0.1, label='bottle'),
+                           box(2.0, 0, 1.0, size=(0.4, 0.2, 0.1), label='book')])
+    builder = MarkerBuilder('map', {'cube': 1.0, 'sphere': 0.5, 'cylinder': 2.0}, delete_repeats=2)
+    first = builder.build(fused.objects(), fused.shape_of).markers
+    bodies = {m.id: m for m in first if m.ns == 'objects'}
+    texts = {m.id: m for m in first if m.ns == 'labels'}
+    assert [(i, bodies[i].type) for i in sorted(bodies)] == [(1, Marker.SPHERE), (2, Marker.CYLINDER), (3, Marker.CUBE)]
+    assert [tuple(round(c, 3) for c in (m.color.r, m.color.g, m.color.b)) for _, m in sorted(bodies.items())] == \
+        [(0.9, 0.0, 0.0), (0.0, 0.2, 1.0), (0.0, 0.8, 0.0)]
+    assert (bodies[1].scale.x, bodies[2].scale.z, bodies[3].scale.x) == (0.05, 0.2, 0.4)   # shape factors
+    assert texts[3].type == Marker.TEXT_VIEW_FACING and texts[3].text == 'book (1)'
+    assert texts[3].pose.position.z == pytest.approx(1.0 + 0.05 + 0.05)    # above the top, + offset
+    assert all(m.header.frame_id == 'map' and m.action == Marker.ADD for m in first)
+    # A box reaching apple and bottle merges them (apple and bottle merge only across classes).
+    fused.config.merge_across_classes = True
+    fused.update_boxes(2, [box(0.2, 0, 0, l=0.6, label='bottle')])
+    for _ in range(2):
+        ms = builder.build(fused.objects(), fused.shape_of).markers
+        assert sorted((m.ns, m.id) for m in ms if m.action == Marker.DELETE) == [('labels', 2), ('objects', 2)]
+        assert sorted(m.id for m in ms if m.action == Marker.ADD and m.ns == 'objects') == [1, 3]
+    # Sent delete_repeats times, then no more DELETEs.
+    assert not [m for m in builder.build(fused.objects(), fused.shape_of).markers if m.action == Marker.DELETE]
+    # Votes apple 0.9, bottle 0.9 + 0.9: the merged object is a bottle, drawn as a cylinder.
+    last = {m.id: m for m in builder.build(fused.objects(), fused.shape_of).markers if m.ns == 'labels'}
+    assert last[1].text == 'bottle (3)'
