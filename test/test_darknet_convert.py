@@ -237,6 +237,88 @@ def test_yolov2_tiny_random_weights_match_libdarknet(tmp_path):
     assert rect.shape == (1, 425, 8, 10)
 
 
+SMALL_CFG = """
+[net]
+width=96
+height=64
+channels=3
+
+[convolutional]
+batch_normalize=1
+filters=8
+size=3
+stride=2
+pad=1
+activation=leaky
+
+[maxpool]
+size=5
+stride=1
+
+[convolutional]
+batch_normalize=1
+filters=8
+size=3
+stride=1
+pad=1
+activation=relu
+
+[shortcut]
+from=-3
+activation=linear
+
+[maxpool]
+size=2
+stride=2
+
+[convolutional]
+batch_normalize=1
+filters=16
+size=1
+stride=1
+pad=1
+activation=leaky
+
+[upsample]
+stride=2
+
+[route]
+layers=-1,3
+
+[convolutional]
+filters=18
+size=1
+stride=1
+pad=1
+activation=linear
+
+[yolo]
+mask=0,1,2
+anchors=10,14, 23,27, 37,58
+classes=1
+num=3
+"""
+
+
+def test_shortcut_upsample_route_and_spp_pool_match_libdarknet(tmp_path):
+    """A size-5 stride-1 pool (as in YOLOv3-SPP), relu, [shortcut], [upsample] and a
+    two-layer [route] computed as darknet computes them, on a rectangular input."""
+    cfg = tmp_path / 'small.cfg'
+    cfg.write_text(SMALL_CFG)
+    weights = str(tmp_path / 'small.weights')
+    darknet.write_random_weights(str(cfg), weights, seed=4)
+    model = darknet.convert(str(cfg), weights)
+    head, = heads_of(model)
+    assert head['stride'] == 2 and head['anchors'] == [[10, 14], [23, 27], [37, 58]]
+    x, (ours,) = run(model, 96, 64, seed=5)
+    assert ours.shape == (1, 18, 32, 48)
+    theirs = darknet.LibDarknet(str(cfg), weights).predict(x, ours.size).reshape(3, 6, 32, 48)
+    # darknet's yolo layer applies the logistic to x, y, objectness and classes in place
+    mine = ours.reshape(3, 6, 32, 48).astype(np.float64)
+    mine[:, [0, 1, 4, 5]] = 1 / (1 + np.exp(-mine[:, [0, 1, 4, 5]]))
+    np.testing.assert_allclose(mine, theirs, rtol=1e-4, atol=1e-5)
+
+
 def test_yolov4_tiny_route_groups_and_scale_x_y(tmp_path):
     cfg = tmp_path / 'yolov4-tiny.cfg'
     cfg.write_text(YOLOV4_TINY_CFG)
