@@ -18,7 +18,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(REPO, 'src'))
 
 from yolo_store import darknet  # noqa: E402
-from yolo_store.detector import Detector  # noqa: E402
+from yolo_store.detector import Detector, models_dir  # noqa: E402
 from yolo_store.tum import load_rgb, read_frames  # noqa: E402
 
 FRAMES = os.path.join(REPO, '..', 'shared', 'data', 'tum_fr1_desk')
@@ -67,7 +67,7 @@ def main():
     detector = Detector(input_size=(416, 320), threads=2)
     print('detector_preprocess_ms_median_416x320: %.2f' % median_ms(detector.letterbox, images), flush=True)
 
-    models = os.environ.get('YOLO_STORE_MODELS', os.path.join(REPO, '.build', 'models'))
+    models = models_dir()
     with quiet_stderr():
         ref = darknet.LibDarknet(os.path.join(models, 'yolov3-tiny.cfg'),
                                  os.path.join(models, 'yolov3-tiny.weights'), 416, 416)

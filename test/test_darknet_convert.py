@@ -10,6 +10,7 @@ import onnxruntime as ort
 import pytest
 
 from yolo_store import darknet
+from yolo_store.detector import models_dir as installed_models
 
 DEBIAN_CFG = '/usr/share/darknet/cfg'
 
@@ -164,9 +165,8 @@ scale_x_y = 1.05
 
 
 def models_dir():
-    path = os.environ.get('YOLO_STORE_MODELS', '')
-    assert os.path.isfile(os.path.join(path, 'yolov3-tiny.onnx')), \
-        'run make setup: no yolov3-tiny.onnx in $YOLO_STORE_MODELS=%r' % path
+    path = installed_models()
+    assert os.path.isfile(os.path.join(path, 'yolov3-tiny.onnx')), 'run make setup: no yolov3-tiny.onnx in %s' % path
     return path
 
 

@@ -10,6 +10,7 @@ import skimage.data
 from onnx import TensorProto, helper, numpy_helper
 
 from yolo_store import darknet
+from yolo_store.detector import models_dir as installed_models
 from yolo_store.detector import (Detection, Detector, DetectorError, canonical_label, letterbox_geometry,
                                  nms, output_layout)
 from yolo_store.tum import read_frames, load_rgb
@@ -21,9 +22,8 @@ OPENCV_DATA = '/usr/share/doc/opencv-doc/examples/data'
 
 
 def models_dir():
-    path = os.environ.get('YOLO_STORE_MODELS', '')
-    assert os.path.isfile(os.path.join(path, 'yolov3-tiny.onnx')), \
-        'run make setup: no yolov3-tiny.onnx in $YOLO_STORE_MODELS=%r' % path
+    path = installed_models()
+    assert os.path.isfile(os.path.join(path, 'yolov3-tiny.onnx')), 'run make setup: no yolov3-tiny.onnx in %s' % path
     return path
 
 

@@ -62,14 +62,23 @@ def canonical_label(name):
     return COCO_ALIASES.get(name.lower(), name)
 
 
+# Where make setup puts the models of a source checkout (used when $YOLO_STORE_MODELS is unset).
+CHECKOUT_MODELS = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', '..', '.build', 'models')
+
+
+def models_dir():
+    """$YOLO_STORE_MODELS, else the checkout's .build/models."""
+    return os.environ.get(MODELS_ENV) or os.path.normpath(CHECKOUT_MODELS)
+
+
 def resolve_model_file(path):
-    """``path`` as given when it exists, else looked up in $YOLO_STORE_MODELS."""
+    """``path`` as given when it exists, else looked up in ``models_dir()``."""
     if not path:
         return path
     path = os.path.expanduser(path)
     if os.path.exists(path) or os.path.isabs(path):
         return path
-    candidate = os.path.join(os.environ.get(MODELS_ENV, ''), path)
+    candidate = os.path.join(models_dir(), path)
     return candidate if os.path.exists(candidate) else path
 
 
@@ -230,8 +239,8 @@ class Detector:
 
         self.model_path = resolve_model_file(model)
         if not self.model_path or not os.path.isfile(self.model_path):
-            raise DetectorError('model file %r not found (also looked in $%s=%r)'
-                                % (model, MODELS_ENV, os.environ.get(MODELS_ENV, '')))
+            raise DetectorError('model file %r not found (also looked in %s; make setup installs '
+                                'the default model there)' % (model, models_dir()))
         try:
             if self.model_path.endswith('.cfg'):
                 if not weights:
