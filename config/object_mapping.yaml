@@ -1,0 +1,22 @@
+# Object mapping node (object_mapping): organized cloud + YOLO boxes -> 3D boxes in map.
+cloud_topic: /hsrb/head_rgbd_sensor/depth_registered/rectified_points
+camera_frame: head_rgbd_sensor_rgb_frame   # used when the cloud's header has no frame_id
+map_frame: map
+detection_mode: service        # service: call detect_service per cloud; topic: match boxes_topic by image_header.stamp
+detect_service: /yolo/detect
+boxes_topic: /yolo/bounding_boxes
+detect_timeout: 8.0            # s; the thesis waited up to 8 s for the detector
+tf_timeout: 0.5                # s to wait for map <- cloud frame at the cloud's stamp
+estimator: cluster             # cluster (default, see README) or thesis
+ignore_labels: [person]        # classes never mapped
+max_index_service: /database/get_max_index
+store_service: /database/store
+store_timeout: 10.0            # s to wait for the database's acknowledgement
+# lifting
+max_layers: 3                  # spiral rings searched around a NaN pixel
+lying_factor: 7.0              # height < width / lying_factor -> lying object
+lying_height: 0.05             # m, lz of lying objects
+box_shrink: 0.1                # cluster: fraction of the box cut off on each side
+cluster_gap: 0.04              # cluster: depth gap (m) separating object and background
+extent_percentile: 5.0         # cluster: extents from this percentile to 100 minus it
+min_points: 10                 # cluster: fewer valid points -> box dropped

@@ -1,0 +1,287 @@
+"""Object mapping node ``object_mapping``: organized colour cloud + YOLO boxes -> 3D
+boxes in the map frame (a pom_Array per cloud), stored through the database node.
+
+One cloud at a time: parse, detect (Detect service or BoundingBoxes topic), tf2
+lookup of map <- cloud frame at the cloud's stamp, lift the boxes
+(``yolo_store.lifting``), take GetMaxIndex + 1 as message id, store through
+``/database/store`` and wait for the acknowledgement, then publish the stored
+array.  Clouds arriving meanwhile are dropped except the newest.  Every cloud
+received gets a StageTiming message, skipped ones with a ``skipped`` stage.
+"""
+import threading
+import time
+
+import numpy as np
+import rospy
+import tf2_ros
+from sensor_msgs.msg import PointCloud2
+
+from yolo_store import lifting
+from yolo_store.cloud import CloudError, cloud_to_arrays
+from yolo_store.image import rgb_to_image
+from yolo_store.msg import BoundingBoxes, Label, StageTiming, pom_Array, pom_msg
+from yolo_store.srv import Detect, GetMaxIndex, StorePomArray
+from yolo_store.transforms import transform_to_matrix
+
+NODE_NAME = 'object_mapping'
+
+
+class CloudSkipped(Exception):
+    """The cloud cannot be processed; the text says why."""
+
+
+def build_pom_array(results, boxes, header, map_frame, message_id=0):
+    """pom_Array of the successfully lifted boxes.
+
+    results: lifting.Lifted per box; boxes: the detector's BoundingBox per box
+    (label and probability); header: the cloud's header (its stamp is used).
+    """
+    array = pom_Array()
+    array.header.stamp = header.stamp
+    array.header.frame_id = map_frame
+    array.message_id = int(message_id)
+    for r, b in zip(results, boxes):
+        if not r.ok:
+            continue
+        m = pom_msg()
+        m.header.stamp = header.stamp
+        m.header.frame_id = map_frame
+        m.element_id = len(array.msgs)
+        m.label = Label(name=b.Class, confidence=float(b.probability))
+        m.x, m.y, m.z = (float(v) for v in r.centre)
+        m.lx, m.ly, m.lz = (float(v) for v in r.size)
+        array.msgs.append(m)
+    return array
+
+
+def call_with_timeout(proxy, timeout, *args):
+    """Call a rospy service with a wall-clock timeout (rospy has none).
+
+    Returns the response; raises rospy.ROSException on timeout and
+    rospy.ServiceException when the call fails.
+    """
+    box = {}
+
+    def run():
+        try:
+            box['response'] = proxy.call(*args)
+        except Exception as e:  # forwarded to the caller
+            box['error'] = e
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(timeout)
+    if t.is_alive():
+        raise rospy.ROSException('no answer within %.1f s' % timeout)
+    if 'error' in box:
+        raise box['error']
+    return box['response']
+
+
+class ObjectMappingNode:
+    def __init__(self):
+        p = lambda name, default: rospy.get_param('~' + name, default)  # noqa: E731
+        self.cloud_topic = p('cloud_topic', '/hsrb/head_rgbd_sensor/depth_registered/rectified_points')
+        self.camera_frame = p('camera_frame', 'head_rgbd_sensor_rgb_frame')
+        self.map_frame = p('map_frame', 'map')
+        self.detection_mode = p('detection_mode', 'service')
+        self.detect_service = p('detect_service', '/yolo/detect')
+        self.detect_timeout = float(p('detect_timeout', 8.0))
+        self.boxes_topic = p('boxes_topic', '/yolo/bounding_boxes')
+        self.tf_timeout = float(p('tf_timeout', 0.5))
+        self.estimator = p('estimator', 'cluster')
+        self.ignore_labels = set(p('ignore_labels', ['person']))
+        self.max_index_service = p('max_index_service', '/database/get_max_index')
+        self.store_service = p('store_service', '/database/store')
+        self.store_timeout = float(p('store_timeout', 10.0))
+        self.params = lifting.LiftParams(
+            max_layers=int(p('max_layers', 3)), lying_factor=float(p('lying_factor', 7.0)),
+            lying_height=float(p('lying_height', 0.05)), box_shrink=float(p('box_shrink', 0.1)),
+            cluster_gap=float(p('cluster_gap', 0.04)),
+            extent_percentile=float(p('extent_percentile', 5.0)), min_points=int(p('min_points', 10)))
+        if self.estimator not in lifting.ESTIMATORS:
+            rospy.logerr('unknown estimator "%s" (one of: %s); using "cluster"',
+                         self.estimator, ', '.join(lifting.ESTIMATORS))
+            self.estimator = 'cluster'
+        if self.detection_mode not in ('service', 'topic'):
+            rospy.logerr('unknown detection_mode "%s" (service or topic); using "service"', self.detection_mode)
+            self.detection_mode = 'service'
+
+        self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(30))
+        self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
+        self.detect_proxy = rospy.ServiceProxy(self.detect_service, Detect)
+        self.max_index_proxy = rospy.ServiceProxy(self.max_index_service, GetMaxIndex)
+        self.store_proxy = rospy.ServiceProxy(self.store_service, StorePomArray)
+        self.array_pub = rospy.Publisher('/yolo_store/pom_array', pom_Array, queue_size=10)
+        self.timing_pub = rospy.Publisher('/yolo_store/timing', StageTiming, queue_size=50)
+
+        self._boxes_cond = threading.Condition()
+        self._boxes = {}                   # image stamp (ns) -> BoundingBoxes, topic mode
+        if self.detection_mode == 'topic':
+            rospy.Subscriber(self.boxes_topic, BoundingBoxes, self._on_boxes, queue_size=20)
+
+        self._cond = threading.Condition()
+        self._pending = None               # newest cloud waiting for the worker
+        self._worker = threading.Thread(target=self._work, name='object_mapping', daemon=True)
+        self._worker.start()
+        rospy.Subscriber(self.cloud_topic, PointCloud2, self._on_cloud, queue_size=2, buff_size=2 ** 24)
+        rospy.loginfo('object_mapping: clouds from %s, detection by %s %s, estimator "%s", map frame "%s"',
+                      rospy.resolve_name(self.cloud_topic), self.detection_mode,
+                      self.detect_service if self.detection_mode == 'service' else self.boxes_topic,
+                      self.estimator, self.map_frame)
+
+    # ------------------------------------------------------------ input
+
+    def _on_cloud(self, msg):
+        with self._cond:
+            dropped, self._pending = self._pending, msg
+            self._cond.notify()
+        if dropped is not None:
+            rospy.logwarn('object_mapping: dropped cloud at %.3f (a newer one arrived while busy)',
+                          dropped.header.stamp.to_sec())
+            self._publish_timing(dropped.header, 0, [('skipped', 0.0)])
+
+    def _on_boxes(self, msg):
+        with self._boxes_cond:
+            self._boxes[msg.image_header.stamp.to_nsec()] = msg
+            while len(self._boxes) > 100:
+                del self._boxes[min(self._boxes)]
+            self._boxes_cond.notify_all()
+
+    def _work(self):
+        while not rospy.is_shutdown():
+            with self._cond:
+                while self._pending is None and not rospy.is_shutdown():
+                    self._cond.wait(0.2)
+                msg, self._pending = self._pending, None
+            if msg is not None:
+                try:
+                    self.process(msg)
+                except Exception as e:  # never let one cloud stop the node
+                    rospy.logerr('object_mapping: cloud at %.3f failed: %s: %s',
+                                 msg.header.stamp.to_sec(), type(e).__name__, e)
+                    self._publish_timing(msg.header, 0, [('skipped', 0.0)])
+
+    # ------------------------------------------------------------ processing
+
+    def process(self, msg):
+        """Process one cloud: returns the stored pom_Array or None when skipped."""
+        stages = []
+        t_start = time.perf_counter()
+        t = t_start
+
+        def stage(name):
+            nonlocal t
+            now = time.perf_counter()
+            stages.append((name, (now - t) * 1e3))
+            t = now
+
+        stamp = msg.header.stamp
+        frame = msg.header.frame_id or self.camera_frame
+        try:
+            try:
+                xyz, rgb = cloud_to_arrays(msg, need_color=True)
+            except CloudError as e:
+                raise CloudSkipped(str(e))
+            valid = lifting.valid_mask(xyz)
+            if not valid.any():
+                raise CloudSkipped('cloud has no valid points (all %d x %d points are NaN)'
+                                   % (msg.width, msg.height))
+            stage('parse')
+            boxes = [b for b in self._detect(msg.header, rgb) if b.Class not in self.ignore_labels]
+            stage('detect')
+            map_from_camera = self._lookup(frame, stamp)
+            stage('transform')
+            corners = [(b.xmin, b.ymin, b.xmax, b.ymax) for b in boxes]
+            results = lifting.lift_boxes(xyz, corners, map_from_camera, self.estimator, self.params)
+            for b, r in zip(boxes, results):
+                if r.note:
+                    rospy.logwarn('object_mapping: %s box: %s', b.Class, r.note)
+                if not r.ok:
+                    rospy.logwarn('object_mapping: dropped %s box (%.2f): %s', b.Class, b.probability, r.reason)
+            array = build_pom_array(results, boxes, msg.header, self.map_frame)
+            stage('lift')
+            array = self._store(array)
+            stage('store')
+        except CloudSkipped as e:
+            rospy.logwarn('object_mapping: skipped cloud at %.3f (frame "%s"): %s', stamp.to_sec(), frame, e)
+            stage('skipped')
+            stages.append(('total', (time.perf_counter() - t_start) * 1e3))
+            self._publish_timing(msg.header, 0, stages)
+            return None
+        self.array_pub.publish(array)
+        stages.append(('total', (time.perf_counter() - t_start) * 1e3))
+        self._publish_timing(msg.header, array.message_id, stages)
+        rospy.loginfo('object_mapping: cloud at %.3f: %d boxes -> %d stored as message %d (%s)',
+                      stamp.to_sec(), len(boxes), len(array.msgs), array.message_id,
+                      ', '.join('%s %.1f ms' % s for s in stages))
+        return array
+
+    def _detect(self, header, rgb):
+        if self.detection_mode == 'topic':
+            key = header.stamp.to_nsec()
+            deadline = time.monotonic() + self.detect_timeout
+            with self._boxes_cond:
+                while key not in self._boxes:
+                    left = deadline - time.monotonic()
+                    if left <= 0 or rospy.is_shutdown():
+                        raise CloudSkipped('no BoundingBoxes with image_header.stamp %.3f on %s within %.1f s'
+                                           % (header.stamp.to_sec(), rospy.resolve_name(self.boxes_topic),
+                                              self.detect_timeout))
+                    self._boxes_cond.wait(min(left, 0.1))
+                return list(self._boxes.pop(key).bounding_boxes)
+        image = rgb_to_image(rgb, header, 'rgb8')
+        deadline = time.monotonic() + self.detect_timeout
+        try:
+            self.detect_proxy.wait_for_service(timeout=self.detect_timeout)
+            response = call_with_timeout(self.detect_proxy, max(0.1, deadline - time.monotonic()), image)
+        except (rospy.ROSException, rospy.ServiceException) as e:
+            raise CloudSkipped('detector %s not answering within %.1f s: %s'
+                               % (rospy.resolve_name(self.detect_service), self.detect_timeout, e))
+        return list(response.boxes.bounding_boxes)
+
+    def _lookup(self, frame, stamp):
+        try:
+            tf = self.tf_buffer.lookup_transform(self.map_frame, frame, stamp, rospy.Duration(self.tf_timeout))
+        except (tf2_ros.LookupException, tf2_ros.ConnectivityException,
+                tf2_ros.ExtrapolationException, tf2_ros.TransformException) as e:
+            raise CloudSkipped('no transform %s <- %s at the cloud stamp %.3f within %.2f s '
+                               '(a NaN transform is rejected by tf2 too): %s'
+                               % (self.map_frame, frame, stamp.to_sec(), self.tf_timeout, e))
+        m = transform_to_matrix(tf)
+        problem = lifting.transform_problem(m)
+        if problem:
+            raise CloudSkipped('transform %s <- %s: %s' % (self.map_frame, frame, problem))
+        return m
+
+    def _store(self, array):
+        try:
+            self.max_index_proxy.wait_for_service(timeout=self.store_timeout)
+            max_index = call_with_timeout(self.max_index_proxy, self.store_timeout).max_index
+            array.message_id = max_index + 1
+            self.store_proxy.wait_for_service(timeout=self.store_timeout)
+            reply = call_with_timeout(self.store_proxy, self.store_timeout, array)
+        except (rospy.ROSException, rospy.ServiceException) as e:
+            raise CloudSkipped('database %s / %s not answering within %.1f s, %d boxes not stored: %s'
+                               % (rospy.resolve_name(self.max_index_service), rospy.resolve_name(self.store_service),
+                                  self.store_timeout, len(array.msgs), e))
+        if not reply.success:
+            raise CloudSkipped('database refused the array (%d boxes): %s' % (len(array.msgs), reply.message))
+        array.message_id = reply.message_id
+        return array
+
+    def _publish_timing(self, header, message_id, stages):
+        t = StageTiming()
+        t.header.stamp = header.stamp
+        t.header.frame_id = header.frame_id
+        t.node = rospy.get_name()
+        t.message_id = int(message_id)
+        t.stages = [s[0] for s in stages]
+        t.ms = [float(s[1]) for s in stages]
+        self.timing_pub.publish(t)
+
+
+def main():
+    rospy.init_node(NODE_NAME)
+    ObjectMappingNode()
+    rospy.spin()
