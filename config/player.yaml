@@ -25,3 +25,5 @@ wait_for_subscribers: 30.0  # s to wait for a cloud subscriber before the first 
 publish_clock: true
 linger: 0.0               # s to stay up after the last frame (clock running); -1 = until shut down
 progress: true            # progress bar (frames, fps, ETA) on stderr
+wait_for: []              # services or topics that must exist before the first frame (e.g. [/yolo/detect, /database/store])
+wait_for_timeout: 120.0   # s; then the player warns and starts anyway

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 CSV_COLUMNS = ('stamp', 'node', 'message_id', 'stage', 'ms')
-STAGE_ORDER = ('parse', 'detect', 'lift', 'store', 'fusion', 'total')
-STAGE_TITLES = {'parse': 'cloud parse', 'detect': 'detector', 'lift': '2D->3D', 'store': 'store',
+STAGE_ORDER = ('parse', 'detect', 'transform', 'lift', 'store', 'fusion', 'total')
+STAGE_TITLES = {'parse': 'cloud parse', 'detect': 'detector', 'transform': 'tf lookup', 'lift': '2D->3D', 'store': 'store',
                 'fusion': 'fusion', 'total': 'total'}
 SKIPPED = 'skipped'
 

@@ -92,6 +92,8 @@ class TumPlayerNode:
         self.first_frame_timeout = float(p('first_frame_timeout', 60.0))
         self.lockstep_node = str(p('lockstep_node', '')).strip('/')
         self.wait_for_subscribers = float(p('wait_for_subscribers', 30.0))
+        self.wait_for = [str(n) for n in (p('wait_for', []) or [])]
+        self.wait_for_timeout = float(p('wait_for_timeout', 120.0))
         self.publish_clock = bool(p('publish_clock', True))
         self.linger = float(p('linger', 0.0))
         self.progress = bool(p('progress', True))
@@ -249,6 +251,32 @@ class TumPlayerNode:
             self._acked.discard(key)
             return True
 
+    def _wait_providers(self):
+        """Wait until every name in ~wait_for is an advertised service or a published topic."""
+        if not self.wait_for:
+            return
+        import rosgraph
+        import rosservice
+        master = rosgraph.Master(rospy.get_name())
+        names = [rospy.resolve_name(n) for n in self.wait_for]
+        deadline = time.monotonic() + self.wait_for_timeout
+        missing = names
+        while missing and not rospy.is_shutdown():
+            try:
+                topics = {t for t, _ in master.getPublishedTopics('/')}
+                missing = [n for n in names if n not in topics and not rosservice.get_service_uri(n)]
+            except Exception as e:   # master briefly unreachable: try again
+                rospy.logwarn_throttle(10, 'play_tum: cannot ask the master: %s' % e)
+            if not missing:
+                break
+            if time.monotonic() > deadline:
+                rospy.logwarn('play_tum: %s still not available after %.0f s; playing anyway',
+                              ', '.join(missing), self.wait_for_timeout)
+                return
+            self._tick_clock()
+            time.sleep(0.1)
+        rospy.loginfo('play_tum: %s available', ', '.join(names))
+
     def _wait_subscribers(self):
         if self.wait_for_subscribers <= 0:
             return
@@ -290,6 +318,7 @@ class TumPlayerNode:
         # Clock starts just before the first frame, so nodes waiting for /clock start up.
         self._set_clock(stamps[0] - 0.05, stamps[0] - 1e-6)
         threading.Thread(target=self._clock_loop, daemon=True).start()
+        self._wait_providers()
         self._wait_subscribers()
         frames = queue.Queue(maxsize=3)
         threading.Thread(target=self._prefetch, args=(frames,), daemon=True).start()

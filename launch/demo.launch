@@ -1,0 +1,40 @@
+<launch>
+  <!-- The whole pipeline on a recorded TUM RGB-D sequence: the sequence player stands in
+       for the HSR's head camera (cloud, image, camera info, tf map -> camera, /clock). -->
+  <arg name="data" doc="TUM RGB-D sequence folder (rgb.txt/depth.txt or associations.txt, groundtruth.txt)"/>
+  <arg name="environment" default="demo"/>
+  <arg name="mongodb_uri" default="mongodb://127.0.0.1:62345/?directConnection=true"/>
+  <arg name="mode" default="lockstep" doc="lockstep or realtime"/>
+  <arg name="rate" default="1.0"/>
+  <arg name="max_frames" default="0" doc="0 = the whole sequence"/>
+  <arg name="rviz" default="false"/>
+  <arg name="wait_for" default="[/yolo/detect, /database/store, /database/get_max_index, /object_map/get_objects]"
+       doc="services or topics the player waits for before the first frame"/>
+  <arg name="cloud_topic" default="/hsrb/head_rgbd_sensor/depth_registered/rectified_points"/>
+  <arg name="camera_frame" default="head_rgbd_sensor_rgb_frame"/>
+
+  <!-- Recorded data: every node runs on the player's simulated clock. -->
+  <param name="/use_sim_time" value="true"/>
+
+  <include file="$(find yolo_store)/launch/yolo_store.launch">
+    <arg name="environment" value="$(arg environment)"/>
+    <arg name="mongodb_uri" value="$(arg mongodb_uri)"/>
+    <arg name="start_server" value="true"/>
+    <arg name="cloud_topic" value="$(arg cloud_topic)"/>
+    <arg name="camera_frame" value="$(arg camera_frame)"/>
+    <arg name="rviz" value="$(arg rviz)"/>
+  </include>
+
+  <node pkg="yolo_store" type="play_tum" name="play_tum" output="screen">
+    <rosparam command="load" file="$(find yolo_store)/config/player.yaml"/>
+    <param name="data" value="$(arg data)"/>
+    <param name="mode" value="$(arg mode)"/>
+    <param name="rate" value="$(arg rate)"/>
+    <param name="max_frames" value="$(arg max_frames)"/>
+    <param name="cloud_topic" value="$(arg cloud_topic)"/>
+    <param name="camera_frame" value="$(arg camera_frame)"/>
+    <rosparam param="wait_for" subst_value="true">$(arg wait_for)</rosparam>
+    <!-- The clock runs on after the last frame, so RViz and timers keep working. -->
+    <param name="linger" value="-1"/>
+  </node>
+</launch>

@@ -1,0 +1,78 @@
+#!/usr/bin/env bash
+# make demo: the whole yolo_store pipeline on a recorded TUM RGB-D sequence (README "demo").
+#   bash tools/demo.sh [DATA]        DATA: a TUM-layout folder (default ../shared/data/tum_fr1_desk)
+# Environment: FRESH=1 forgets the persisted map first; MAX_FRAMES=N plays only N frames;
+# DEMO_OUT=dir (default demo_out); DEMO_RVIZ=headless|display|off (default: display when
+# DISPLAY is set, else headless under Xvfb).
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+DATA="${1:-../shared/data/tum_fr1_desk}"
+[ -n "$DATA" ] || DATA=../shared/data/tum_fr1_desk
+if [ ! -d "$DATA" ]; then
+  echo "demo: $DATA is not a folder; give a TUM RGB-D sequence: make demo DATA=path/to/rgbd_dataset_freiburg1_desk" >&2
+  exit 2
+fi
+DATA="$(cd "$DATA" && pwd)"
+OUT="${DEMO_OUT:-$ROOT/demo_out}"
+mkdir -p "$OUT"
+OUT="$(cd "$OUT" && pwd)"
+[ -n "${VIRTUAL_ENV:-}" ] || source "$ROOT/.build/setup.bash"
+
+# The demo keeps its ROS home (logs, and the database of environment "demo") in demo_out,
+# so a run starts from the map the previous run persisted; `make clean` or FRESH=1 forget it.
+export ROS_HOME="$OUT/ros_home"
+DB_DIR="$ROS_HOME/yolo_store/demo"
+state=persisted
+if [ "${FRESH:-0}" = 1 ]; then
+  state=fresh; why="FRESH=1"
+elif [ ! -d "$DB_DIR" ] || [ ! -f "$OUT/objects.csv" ]; then
+  state=fresh; why="first run"
+elif [ "$(cat "$OUT/data.txt" 2>/dev/null)" != "$DATA" ]; then
+  state=fresh; why="another sequence than last time"
+fi
+if [ $state = fresh ]; then
+  rm -rf "$DB_DIR" "$OUT/objects.csv"
+  echo "[demo] fresh map ($why): environment \"demo\" in $DB_DIR"
+else
+  echo "[demo] starting from the map persisted by the previous run (FRESH=1 make demo starts over)"
+fi
+echo "$DATA" > "$OUT/data.txt"
+mkdir -p "$ROS_HOME"
+
+ports=($(python3 -c 'from yolo_store.server import free_port; print(free_port(), free_port())'))
+export ROS_MASTER_URI="http://localhost:${ports[0]}"
+MONGO_URI="mongodb://127.0.0.1:${ports[1]}/?directConnection=true"
+
+rviz_mode="${DEMO_RVIZ:-}"
+if [ -z "$rviz_mode" ]; then
+  if [ -n "${DISPLAY:-}" ]; then rviz_mode=display
+  elif command -v Xvfb >/dev/null && command -v import >/dev/null; then rviz_mode=headless
+  else rviz_mode=off; fi
+fi
+xdisplay=97
+while [ -e "/tmp/.X${xdisplay}-lock" ] || [ -e "/tmp/.X11-unix/X${xdisplay}" ]; do xdisplay=$((xdisplay + 1)); done
+
+start=$(date +%s)
+echo "[demo] $DATA -> $OUT (master $ROS_MASTER_URI, database $MONGO_URI, RViz $rviz_mode)"
+# Node logs go to demo_out/launch.log; warnings, errors and the player's progress bar to the terminal.
+roslaunch -p "${ports[0]}" yolo_store demo.launch data:="$DATA" mongodb_uri:="$MONGO_URI" \
+  max_frames:="${MAX_FRAMES:-0}" \
+  wait_for:="[/yolo/detect, /database/store, /database/get_max_index, /object_map/get_objects, /demo/ready]" \
+  > "$OUT/launch.log" &
+launch_pid=$!
+stop_launch() {
+  if kill -0 "$launch_pid" 2>/dev/null; then
+    kill -INT "$launch_pid" 2>/dev/null || true
+    for _ in $(seq 60); do kill -0 "$launch_pid" 2>/dev/null || break; sleep 0.5; done
+    kill -9 "$launch_pid" 2>/dev/null || true
+  fi
+}
+trap stop_launch EXIT
+
+rc=0
+python3 -m yolo_store.demo_node --data "$DATA" --out "$OUT" --state "$state" --mongodb-uri "$MONGO_URI" \
+  --rviz "$rviz_mode" --xvfb-display "$xdisplay" --max-frames "${MAX_FRAMES:-0}" --package "$ROOT" || rc=$?
+stop_launch
+echo "[demo] finished in $(( $(date +%s) - start )) s (exit $rc); outputs in $OUT; logs in $OUT/launch.log and $ROS_HOME/log"
+exit $rc
