@@ -220,8 +220,8 @@ def test_yolov2_tiny_random_weights_match_libdarknet(tmp_path):
     x, (ours,) = run(model, 224, 224)
     assert ours.shape == (1, 425, 7, 7)
 
-    ref = darknet.LibDarknet(cfg, weights, 224, 224)
-    theirs = ref.predict(x, ours.size).reshape(5, 85, 7, 7)
+    with darknet.LibDarknetProcess(cfg, weights, 224, 224) as ref:
+        theirs = ref.predict(x, ours.size).reshape(5, 85, 7, 7)
     # darknet's region layer activates in place: logistic x, y, objectness; softmax classes
     mine = ours.reshape(5, 85, 7, 7).astype(np.float64)
     sig = lambda v: 1 / (1 + np.exp(-v))  # noqa: E731
@@ -312,7 +312,8 @@ def test_shortcut_upsample_route_and_spp_pool_match_libdarknet(tmp_path):
     assert head['stride'] == 2 and head['anchors'] == [[10, 14], [23, 27], [37, 58]]
     x, (ours,) = run(model, 96, 64, seed=5)
     assert ours.shape == (1, 18, 32, 48)
-    theirs = darknet.LibDarknet(str(cfg), weights).predict(x, ours.size).reshape(3, 6, 32, 48)
+    with darknet.LibDarknetProcess(str(cfg), weights) as ref:
+        theirs = ref.predict(x, ours.size).reshape(3, 6, 32, 48)
     # darknet's yolo layer applies the logistic to x, y, objectness and classes in place
     mine = ours.reshape(3, 6, 32, 48).astype(np.float64)
     mine[:, [0, 1, 4, 5]] = 1 / (1 + np.exp(-mine[:, [0, 1, 4, 5]]))

@@ -36,7 +36,8 @@ def photo(path):
 @pytest.fixture(scope='module')
 def reference():
     d = models_dir()
-    return darknet.LibDarknet(os.path.join(d, 'yolov3-tiny.cfg'), os.path.join(d, 'yolov3-tiny.weights'))
+    with darknet.LibDarknetProcess(os.path.join(d, 'yolov3-tiny.cfg'), os.path.join(d, 'yolov3-tiny.weights')) as ref:
+        yield ref
 
 
 def iou(a, b):
@@ -53,13 +54,11 @@ def test_matches_libdarknet_on_real_photos(reference, size):
     scores within 0.02."""
     threshold = 0.35
     detector = Detector(input_size=size, conf_threshold=threshold, threads=2)
-    darknet_lib = reference
-    darknet_lib.lib.resize_network(darknet_lib.net, *size)
-    darknet_lib.width, darknet_lib.height = size
+    reference.resize(*size)
     compared = 0
     for name in ('dog.jpg', 'person.jpg', 'horses.jpg'):
         rgb = photo(os.path.join(DARKNET_DATA, name))
-        theirs = darknet_lib.detect(rgb, thresh=threshold, nms=0.45)
+        theirs = reference.detect(rgb, thresh=threshold, nms=0.45)
         ours = detector.detect(rgb)
         assert theirs, 'darknet found nothing in %s' % name
         unmatched = list(ours)

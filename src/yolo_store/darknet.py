@@ -458,9 +458,14 @@ class LibDarknet:
         self.net = lib.load_network(cfg_path.encode(), weights_path.encode(), 0)
         if not self.net:
             raise DarknetError('libdarknet could not load %s / %s' % (cfg_path, weights_path))
-        if width and height:
-            lib.resize_network(self.net, int(width), int(height))
         self.width, self.height = lib.network_width(self.net), lib.network_height(self.net)
+        if width and height:
+            self.resize(width, height)
+
+    def resize(self, width, height):
+        """Run the network at another input size from now on."""
+        self.lib.resize_network(self.net, int(width), int(height))
+        self.width, self.height = self.lib.network_width(self.net), self.lib.network_height(self.net)
 
     def predict(self, tensor, count):
         """The first ``count`` values of the last layer's output for a 1x3xHxW input tensor.
@@ -499,6 +504,50 @@ class LibDarknet:
                                   min(w - 1.0, (b.x + b.w / 2) * w), min(h - 1.0, (b.y + b.h / 2) * h)))
         self.lib.free_detections(dets, n)
         return found
+
+
+_worker = None
+
+
+def _worker_start(*args):
+    global _worker
+    _worker = LibDarknet(*args)
+
+
+def _worker_call(method, args):
+    return getattr(_worker, method)(*args)
+
+
+class LibDarknetProcess:
+    """``LibDarknet`` in a separate process, with the same methods.
+
+    Debian's libdarknet is built with -ffast-math: loading it switches the whole process
+    to flush-to-zero floating point. A worker process keeps the caller's numerics intact.
+    """
+
+    def __init__(self, cfg_path, weights_path, width=None, height=None, library=LIBDARKNET):
+        import multiprocessing
+        self.pool = multiprocessing.get_context('spawn').Pool(
+            1, initializer=_worker_start, initargs=(cfg_path, weights_path, width, height, library))
+
+    def detect(self, rgb, thresh=0.5, nms=0.45):
+        return self.pool.apply(_worker_call, ('detect', (rgb, thresh, nms)))
+
+    def predict(self, tensor, count):
+        return self.pool.apply(_worker_call, ('predict', (tensor, count)))
+
+    def resize(self, width, height):
+        return self.pool.apply(_worker_call, ('resize', (width, height)))
+
+    def close(self):
+        self.pool.terminate()
+        self.pool.join()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 def main(argv=None):
