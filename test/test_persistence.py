@@ -305,7 +305,7 @@ def test_tracker_restores_beliefs_from_documents_and_creates_missing_ones():
     pose = camera_pose()
     frame = prepare_frame(t_ns + 61 * 10**9, render(pose, []), pose)
     vis, gone = tracker.step([obj], frame, [])
-    assert vis.reason == [FREE] and gone == []
+    assert vis.reason == [FREE] and gone == {}
     doc = dict(obj, **tracker.document_fields(obj, frame.t))
     assert 0 < doc['belief'] < 1
     again = PersistenceTracker()

@@ -580,12 +580,12 @@ class PersistenceTracker:
     """Existence beliefs of the map's objects by id, updated once per processed frame.
 
     The map node calls, for each fused pom_Array whose cloud it has as ``frame``:
-        removed = tracker.step(objects, frame, matched_ids)
+        visibility, removed = tracker.step(objects, frame, matched_ids)
     with ``objects`` the live map objects (id, position, size: ``FusedObject`` or
     dicts) and ``matched_ids`` the ids the array's boxes created or merged into
     (``fusion.UpdateResult.changed``).  Arrays without a cloud (a rebuild from the
-    history) call ``tracker.detected(matched_ids, t)``.  ``removed`` are the ids whose
-    belief fell below the threshold: they leave the map.
+    history) call ``tracker.detected(matched_ids, t)``.  ``removed`` maps the ids whose
+    belief fell below the threshold to that belief: they leave the map.
     """
 
     def __init__(self, params=None, evidence=None):
@@ -624,7 +624,7 @@ class PersistenceTracker:
             self.beliefs.pop(oid, None)
 
     def step(self, objects, frame, matched_ids):
-        """Evidence of one frame for ``objects``; returns (Visibility, removed ids)."""
+        """Evidence of one frame for ``objects``; returns (Visibility, {removed id: belief})."""
         objects = list(objects)
         t = frame.t
         by_id = {_object_id(o): o for o in objects}
@@ -640,14 +640,15 @@ class PersistenceTracker:
         vis = classify_visibility(centres, sizes, frame.depth, frame.map_from_camera,
                                   [j for j, i in enumerate(ids) if i in matched],
                                   frame.intrinsics, self.evidence)
-        removed = []
+        removed = {}
         for j in np.flatnonzero(vis.evidence < 0):
             b = self.belief(by_id[ids[j]])
             if t < b.t_last:
                 continue  # an older cloud than this object's last observation
             b.update(False, t)
-            if b.probability(t) < self.params.removal_threshold:
-                removed.append(ids[j])
+            p = b.probability(t)
+            if p < self.params.removal_threshold:
+                removed[ids[j]] = p
         self.forget(removed)
         return vis, removed
 
