@@ -314,6 +314,20 @@ def test_tracker_restores_beliefs_from_documents_and_creates_missing_ones():
     assert again.beliefs[7].to_dict() == tracker.beliefs[7].to_dict()
 
 
+def test_tracker_detections_without_a_cloud():
+    tracker = PersistenceTracker()
+    tracker.detected([4], 10.0)                       # a new object: created at 10 s
+    tracker.detected([4], 10.0)                       # a second box of the same array: once
+    assert tracker.beliefs[4].n == 1 and tracker.beliefs[4].t0 == 10.0
+    tracker.detected([4], 12.0)
+    assert tracker.beliefs[4].n == 2
+    obj = {'id': 5, 'position': (0, 0, 0), 'size': (1, 1, 1), 'first_seen_ns': 2 * 10**9, 'last_seen_ns': 9 * 10**9}
+    tracker.detected([5], 9.0, {5: obj})              # known object without a belief: from its first/last seen
+    assert tracker.beliefs[5].t0 == 2.0 and tracker.beliefs[5].n == 2
+    tracker.forget([4, 5])
+    assert tracker.beliefs == {}
+
+
 def test_frame_buffer_pairs_arrays_with_their_clouds():
     pose = camera_pose()
     xyz = render(pose, [CUP])

@@ -611,11 +611,11 @@ class PersistenceTracker:
         """Positive evidence for these ids at t (new ids get a new belief created at t)."""
         for oid in ids:
             b = self.beliefs.get(oid)
-            if b is None and objects_by_id is not None and oid in objects_by_id:
-                b = self.belief(objects_by_id[oid])
             if b is None:
-                self.beliefs[oid] = self.params.new_belief(t)
-            elif t >= b.t_last:
+                obj = objects_by_id.get(oid) if objects_by_id is not None else None
+                # From the object's own first/last seen (which include this detection), else new at t.
+                self.beliefs[oid] = self.params.new_belief(t) if obj is None else self.belief(obj)
+            elif t > b.t_last:
                 b.update(True, t)
 
     def forget(self, ids):
