@@ -1,0 +1,73 @@
+"""30 frames of fr1/desk through the real nodes (master, database on a real server, detector,
+mapper, map node) on the player's clock; then a restart from the persisted map and a second run."""
+import numpy as np
+
+from helpers import shared_data, wait_for
+from pipeline_rig import Pipeline, SimTime
+from yolo_store.demo_report import floor_cloud
+from yolo_store.msg import StageTiming
+
+FRAMES = 30
+START = 30      # frames 30-59: the camera sweeps over the keyboard and the monitors
+
+
+def as_tuple(o):
+    return (o.id, o.label, o.shape, o.position.x, o.position.y, o.position.z, o.size.x, o.size.y, o.size.z,
+            o.weight, o.times_seen)
+
+
+def test_thirty_frames_then_a_second_run_from_the_persisted_map(rospy_node, start_node, mongo_server, tmp_path):
+    rospy = rospy_node
+    data = shared_data('tum_fr1_desk')
+    ns = '/t_pipe'
+    timings = []
+    sub = rospy.Subscriber(ns + '/timing', StageTiming, timings.append, queue_size=100)
+    with SimTime(rospy):
+        pipe = Pipeline(rospy, start_node, ns, mongo_server.uri, tmp_path).start()
+        player = pipe.play(data, FRAMES, 't_pipe_player', start_frame=START)
+        log = player.log()
+        assert 'done: %d frames published' % FRAMES in log and '0 lock-step timeouts' in log, log
+        first = pipe.wait_fused()
+        player.stop()
+        assert len(timings) == FRAMES, pipe.logs()
+        assert not [t for t in timings if 'skipped' in t.stages], pipe.logs()
+
+        # Plausible places: the desk's monitor and keyboard are there; every object is at table or
+        # monitor height and sits on (or just behind) points the camera measured.
+        labels = [o.label for o in first]
+        assert {'tvmonitor', 'keyboard'} <= set(labels), labels
+        assert 'person' not in labels
+        points, _ = floor_cloud(data, every=3, stride=4, max_frames=START + FRAMES)
+        for o in first:
+            c = np.array([o.position.x, o.position.y, o.position.z])
+            assert 0.4 < c[2] < 1.5, (o.label, c)
+            nearest = np.min(np.linalg.norm(points - c, axis=1))
+            assert nearest < 0.3, (o.label, c, nearest)
+            assert 0.0 < o.size.x < 1.5 and 0.0 < o.size.z < 1.5, (o.label, o.size)
+        keyboard = max((o for o in first if o.label == 'keyboard'), key=lambda o: o.times_seen)
+        monitor = max((o for o in first if o.label == 'tvmonitor'), key=lambda o: o.times_seen)
+        assert keyboard.position.z < monitor.position.z    # the keyboard lies on the desk below the screen
+
+        # Everything down, the database server too; up again: the persisted map comes back identical.
+        pipe.stop()
+        mongo_server.restart()
+        pipe.start(run=1)
+        wait_for(lambda: len(pipe.objects()) == len(first), 30, what='the restored map')
+        restored = pipe.objects()
+        assert [as_tuple(o) for o in restored] == [as_tuple(o) for o in first]
+
+        # The second run over the same frames re-observes the same objects: no new ones, each in place.
+        timings.clear()
+        pipe.play(data, FRAMES, 't_pipe_player2', start_frame=START).stop()
+        second = pipe.wait_fused()
+        sub.unregister()
+        pipe.stop()
+    assert len(timings) == FRAMES
+    assert sorted(o.label for o in second) == sorted(labels)
+    by_id = {o.id: o for o in second}
+    for o in first:
+        again = by_id[o.id]
+        shift = np.linalg.norm([again.position.x - o.position.x, again.position.y - o.position.y,
+                                again.position.z - o.position.z])
+        assert again.label == o.label and shift < 0.05, (o.label, shift)
+        assert again.times_seen == 2 * o.times_seen, (o.label, o.times_seen, again.times_seen)
