@@ -3,7 +3,8 @@
 
 Prints ``name: value`` lines: ``detector_ms_median_<W>x<H>_t<threads>`` for the whole
 ``Detector.detect`` (letterbox, onnxruntime, decoding, NMS) at 320x320, 416x320 and
-416x416 with 1 and 2 threads, the pre/post-processing share at 416x320, and
+416x416 with 1 and 2 threads, the letterbox share and the single-thread CPU time per
+frame at 416x320 (less sensitive to other load than wall time), and
 ``darknet_c_ms_median_416x416``: Debian's original darknet (libdarknet.so, same cfg and
 weights, same frames) for the ratio. Goal: <= 25 ms at 416x320 with 2 threads.
 """
@@ -26,14 +27,14 @@ N_FRAMES = 40
 N_DARKNET = 6
 
 
-def median_ms(fn, items, warmup=3):
+def median_ms(fn, items, warmup=3, clock=time.perf_counter):
     for item in items[:warmup]:
         fn(item)
     times = []
     for item in items:
-        t = time.perf_counter()
+        t = clock()
         fn(item)
-        times.append(time.perf_counter() - t)
+        times.append(clock() - t)
     return 1000.0 * float(np.median(times))
 
 
@@ -66,6 +67,10 @@ def main():
 
     detector = Detector(input_size=(416, 320), threads=2)
     print('detector_preprocess_ms_median_416x320: %.2f' % median_ms(detector.letterbox, images), flush=True)
+    # CPU time of one thread is what a frame costs on an idle core, whatever else runs
+    detector = Detector(input_size=(416, 320), threads=1)
+    print('detector_cpu_ms_median_416x320_t1: %.1f'
+          % median_ms(detector.detect, images, clock=time.process_time), flush=True)
 
     models = models_dir()
     with quiet_stderr():

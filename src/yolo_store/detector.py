@@ -294,6 +294,9 @@ class Detector:
         opts.intra_op_num_threads = max(1, int(threads))
         opts.inter_op_num_threads = 1
         opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        # Idle worker threads sleep instead of spinning: on a CPU shared with the other
+        # nodes spinning threads slow everyone down (and this detector too).
+        opts.add_session_config_entry('session.intra_op.allow_spinning', '0')
         try:
             self.session = ort.InferenceSession(proto.SerializeToString(), opts,
                                                 providers=['CPUExecutionProvider'])
