@@ -42,7 +42,7 @@ def detect_service(name, timeout=60):
 
 
 def test_detect_service_and_topic_mode(start_node, rospy_node):
-    node = start_node('yolo_node', name='/test_yolo_a', params={
+    node = start_node('yolo_node', name='test_yolo_a', params={
         'image_topic': '/test_yolo_a_camera/image', 'input_width': 416, 'input_height': 416})
     detect = detect_service('/test_yolo_a')
 
@@ -104,7 +104,7 @@ def test_detect_service_and_topic_mode(start_node, rospy_node):
 
 
 def test_class_allow_and_deny_lists(start_node, rospy_node):
-    start_node('yolo_node', name='/test_yolo_b', params={
+    start_node('yolo_node', name='test_yolo_b', params={
         'classes': ['dog', 'horse', 'person'], 'exclude_classes': ['person'], 'confidence_threshold': 0.5})
     detect = detect_service('/test_yolo_b')
     boxes = detect(photo_msg(PERSON, rospy.Time(3, 0))).boxes.bounding_boxes
@@ -113,7 +113,7 @@ def test_class_allow_and_deny_lists(start_node, rospy_node):
 
 
 def test_bad_model_parameter_is_a_clear_fatal_error(start_node, rospy_node):
-    node = start_node('yolo_node', name='/test_yolo_c', params={'model': 'missing_model.onnx'})
+    node = start_node('yolo_node', name='test_yolo_c', params={'model': 'missing_model.onnx'})
     wait_for(lambda: not node.running(), 30, what='the node to exit')
     assert "model file 'missing_model.onnx' not found" in node.log()
 

@@ -90,7 +90,7 @@ class YoloNode:
         try:
             return DetectResponse(boxes=self._run(request.image))
         except (ImageError, DetectorError) as e:
-            rospy.logwarn('yolo: ~detect request rejected: %s', e)
+            rospy.logwarn('yolo: %s request rejected: %s', self.service.resolved_name, e)
             raise rospy.ServiceException('bad image: %s' % e)
 
     def on_image(self, image):
