@@ -11,8 +11,8 @@ from onnx import TensorProto, helper, numpy_helper
 
 from yolo_store import darknet
 from yolo_store.detector import models_dir as installed_models
-from yolo_store.detector import (Detection, Detector, DetectorError, canonical_label, letterbox_geometry,
-                                 nms, output_layout)
+from yolo_store.detector import (Detection, Detector, DetectorError, canonical_label, decode_darknet_head,
+                                 letterbox_geometry, nms, output_layout)
 from yolo_store.tum import read_frames, load_rgb
 
 from helpers import shared_data
@@ -222,6 +222,40 @@ def test_output_layout_from_shape():
 
 
 # --- pure pieces ------------------------------------------------------------------------------
+
+def logit(p):
+    return np.log(p / (1 - p))
+
+
+def test_decode_yolo_head_cell():
+    """One confident cell of a 2-anchor, 3-class [yolo] head on a 4x2 grid (stride 32)."""
+    head = {'type': 'yolo', 'anchors': [[10, 20], [40, 30]], 'classes': 3, 'scale_x_y': 1.0}
+    raw = np.full((1, 2 * 8, 2, 4), -20.0, np.float32)
+    cell = raw[0].reshape(2, 8, 2, 4)
+    cell[1, :, 1, 2] = [logit(0.25), logit(0.5), np.log(2.0), 0.0, logit(0.8), -20, logit(0.9), logit(0.3)]
+    raw = cell.reshape(1, 16, 2, 4)
+    boxes, scores = decode_darknet_head(raw, head, 128, 64, 0.2)
+    assert boxes.shape == (1, 4) and scores.shape == (1, 3)
+    np.testing.assert_allclose(boxes[0], [(2 + 0.25) * 32, (1 + 0.5) * 32, 2 * 40, 30], rtol=1e-5)
+    np.testing.assert_allclose(scores[0], [0, 0.8 * 0.9, 0.8 * 0.3], rtol=1e-5)   # 0.24 > 0.2 kept
+    # scale_x_y stretches the sigmoid around the cell centre (YOLOv4)
+    boxes, _ = decode_darknet_head(raw, dict(head, scale_x_y=1.2), 128, 64, 0.2)
+    assert boxes[0, 0] == pytest.approx((2 + 0.25 * 1.2 - 0.1) * 32, rel=1e-5)
+    # objectness below the threshold: no candidate at all
+    assert decode_darknet_head(raw, head, 128, 64, 0.85)[0].shape == (0, 4)
+
+
+def test_decode_region_head_cell():
+    """[region] (YOLOv2): anchors in grid cells, softmax over the classes."""
+    head = {'type': 'region', 'anchors': [[1.5, 2.0]], 'classes': 2}
+    raw = np.full((1, 7, 3, 3), -20.0, np.float32)
+    raw[0, :, 0, 1] = [0.0, 0.0, 0.0, np.log(0.5), logit(0.9), np.log(3.0), 0.0]
+    boxes, scores = decode_darknet_head(raw, head, 96, 96, 0.1)
+    np.testing.assert_allclose(boxes[0], [(1 + 0.5) * 32, (0 + 0.5) * 32, 1.5 * 32, 1.0 * 32], rtol=1e-5)
+    np.testing.assert_allclose(scores[0], [0.9 * 0.75, 0.9 * 0.25], rtol=1e-5)
+    with pytest.raises(DetectorError, match='expected 1 anchors x'):
+        decode_darknet_head(raw[:, :6], head, 96, 96, 0.1)
+
 
 def test_letterbox_geometry_as_darknet():
     assert letterbox_geometry(640, 480, 416, 320) == (416, 312, 0, 4)
