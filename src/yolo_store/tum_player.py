@@ -92,6 +92,7 @@ class TumPlayerNode:
         self.first_frame_timeout = float(p('first_frame_timeout', 60.0))
         self.lockstep_node = str(p('lockstep_node', '')).strip('/')
         self.wait_for_subscribers = float(p('wait_for_subscribers', 30.0))
+        self.min_subscribers = int(p('min_subscribers', 1))
         self.wait_for = [str(n) for n in (p('wait_for', []) or [])]
         self.wait_for_timeout = float(p('wait_for_timeout', 120.0))
         self.publish_clock = bool(p('publish_clock', True))
@@ -281,10 +282,11 @@ class TumPlayerNode:
         if self.wait_for_subscribers <= 0:
             return
         deadline = time.monotonic() + self.wait_for_subscribers
-        while self.pub_cloud.get_num_connections() == 0 and not rospy.is_shutdown():
+        while self.pub_cloud.get_num_connections() < self.min_subscribers and not rospy.is_shutdown():
             if time.monotonic() > deadline:
-                rospy.logwarn('play_tum: nobody subscribes to %s after %.0f s; playing anyway',
-                              self.cloud_topic, self.wait_for_subscribers)
+                rospy.logwarn('play_tum: %d of %d subscribers to %s after %.0f s; playing anyway',
+                              self.pub_cloud.get_num_connections(), self.min_subscribers, self.cloud_topic,
+                              self.wait_for_subscribers)
                 return
             self._tick_clock()
             time.sleep(0.05)
