@@ -222,8 +222,8 @@ def test_cluster_ignores_background_inside_the_box():
     assert cluster.ok and not cluster.lying
     # percentile extents of the 0.4 x 0.8 face (P2..P98: 96 % of it)
     f = 1 - 2 * LiftParams().extent_percentile / 100
-    assert cluster.size[1] == pytest.approx(f * width, abs=0.01)
-    assert cluster.size[2] == pytest.approx(f * height, abs=0.01)
+    assert cluster.size[1] == pytest.approx(f * width, abs=0.015)   # read on a 3-pixel grid
+    assert cluster.size[2] == pytest.approx(f * height, abs=0.015)
     assert cluster.size[0] == pytest.approx(cluster.size[1], abs=1e-6)   # as deep as wide
     assert cluster.centre == pytest.approx([2.0 + cluster.size[0] / 2, 0.0, 1.0], abs=0.01)
     # the thesis scales the cross to the loose box: too large

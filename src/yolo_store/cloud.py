@@ -60,6 +60,28 @@ def cloud_to_arrays(msg, need_color=True):
                          % (len(msg.data), msg.row_step, h, msg.row_step * h))
 
     order = '>' if msg.is_bigendian else '<'
+    aligned = step % 4 == 0 and msg.row_step % 4 == 0 and all(o % 4 == 0 for o in offsets.values()) \
+        and (color is None or color.offset % 4 == 0)
+    if aligned:
+        # Fast path (every driver's layout): one float32 view of the buffer, one
+        # gather of the three coordinates, the colour bytes read directly.
+        words = np.frombuffer(msg.data, dtype=np.dtype(np.float32).newbyteorder(order),
+                              count=msg.row_step * h // 4).reshape(h, msg.row_step // 4)
+        words = words[:, :w * step // 4].reshape(h, w, step // 4)
+        idx = [offsets[n] // 4 for n in ('x', 'y', 'z')]
+        xyz = np.empty((h, w, 3), np.float32)
+        for i, j in enumerate(idx):
+            xyz[:, :, i] = words[:, :, j]
+        rgb = None
+        if color is not None:
+            o = color.offset
+            raw = np.frombuffer(msg.data, dtype=np.uint8, count=msg.row_step * h).reshape(h, msg.row_step)
+            raw = raw[:, :w * step].reshape(h, w, step)
+            # packed 0x00RRGGBB: little-endian bytes are B G R (A)
+            rgb = np.empty((h, w, 3), np.uint8)
+            for i, b in enumerate([o + 1, o + 2, o + 3] if msg.is_bigendian else [o + 2, o + 1, o]):
+                rgb[:, :, i] = raw[:, :, b]
+        return xyz, rgb
     raw = np.frombuffer(msg.data, dtype=np.uint8, count=msg.row_step * h).reshape(h, msg.row_step)
     raw = raw[:, :w * step].reshape(h, w, step)
     xyz = np.empty((h, w, 3), np.float32)

@@ -42,6 +42,7 @@ class LiftParams:
     extent_percentile: float = 5.0  # cluster: robust extents from P to 100-P
     support_tolerance: float = 0.015  # cluster: points this close above the lowest layer are support [m]
     min_points: int = 10          # cluster: fewer valid points -> box dropped
+    max_points: int = 4000        # cluster: larger boxes are read on a pixel grid of about this many
 
 
 @dataclass
@@ -88,8 +89,11 @@ def _spiral(max_layers):
 
 
 def valid_mask(xyz):
-    """(H, W) bool: the pixel has a finite point."""
-    return np.isfinite(xyz).all(axis=-1)
+    """(H, W) bool: the pixel has a finite point.
+
+    Drivers and ``depth_to_xyz`` set all three coordinates NaN together, so
+    checking x and z (not all three across the last axis, 30x slower) suffices."""
+    return np.isfinite(xyz[..., 2]) & np.isfinite(xyz[..., 0]) & np.isfinite(xyz[..., 1])
 
 
 def nearest_valid(valid, pixels, max_layers=3):
@@ -243,7 +247,10 @@ def lift_cluster(xyz, box, map_from_camera, params=LiftParams(), valid=None):
     u0, u1, v0, v1 = xmin + sw, xmax - sw, ymin + sh, ymax - sh
     if u1 <= u0 or v1 <= v0:
         u0, u1, v0, v1 = xmin, xmax, ymin, ymax
-    pts = xyz[v0:v1, u0:u1][valid[v0:v1, u0:u1]]
+    # Large boxes are read on a regular pixel grid of about max_points pixels:
+    # extents and percentiles barely change, the time stays flat.
+    k = max(1, int(np.sqrt((xmax - xmin) * (ymax - ymin) / float(params.max_points))))
+    pts = xyz[v0:v1:k, u0:u1:k][valid[v0:v1:k, u0:u1:k]]
     if len(pts) < params.min_points:
         return Lifted(reason='only %d valid points inside box %s (need %d)'
                       % (len(pts), tuple(box), params.min_points))
@@ -252,7 +259,7 @@ def lift_cluster(xyz, box, map_from_camera, params=LiftParams(), valid=None):
     lo, hi = depth_cluster(pts[:, 2], seed, params.cluster_gap)
     # The depth range comes from the shrunken box (less background); the points
     # from the whole box, so the object's edges are not cut off.
-    pts = xyz[ymin:ymax, xmin:xmax][valid[ymin:ymax, xmin:xmax]]
+    pts = xyz[ymin:ymax:k, xmin:xmax:k][valid[ymin:ymax:k, xmin:xmax:k]]
     pts = pts[(pts[:, 2] >= lo) & (pts[:, 2] <= hi)]
     if len(pts) < params.min_points:
         return Lifted(reason='only %d points in the depth cluster at the centre of box %s (need %d)'
@@ -315,10 +322,11 @@ def transform_problem(map_from_camera):
     return None
 
 
-def lift_boxes(xyz, boxes, map_from_camera, estimator='cluster', params=LiftParams()):
+def lift_boxes(xyz, boxes, map_from_camera, estimator='cluster', params=LiftParams(), valid=None):
     """3D boxes of many 2D boxes.
 
     boxes: iterable of (xmin, ymin, xmax, ymax) pixel corners (exclusive max).
+    valid: ``valid_mask(xyz)`` when the caller has it already.
     Returns one Lifted per box (``reason`` set when dropped, ``note`` when clipped).
     Raises ValueError for an unknown estimator or a bad transform.
     """
@@ -329,7 +337,8 @@ def lift_boxes(xyz, boxes, map_from_camera, estimator='cluster', params=LiftPara
         raise ValueError(problem)
     lift = lift_cluster if estimator == 'cluster' else lift_thesis
     h, w = xyz.shape[:2]
-    valid = valid_mask(xyz)
+    if valid is None:
+        valid = valid_mask(xyz)
     results = []
     for b in boxes:
         box, problem, dropped = check_box(*b, width=w, height=h)

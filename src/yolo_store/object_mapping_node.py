@@ -193,7 +193,7 @@ class ObjectMappingNode:
             map_from_camera = self._lookup(frame, stamp)
             stage('transform')
             corners = [(b.xmin, b.ymin, b.xmax, b.ymax) for b in boxes]
-            results = lifting.lift_boxes(xyz, corners, map_from_camera, self.estimator, self.params)
+            results = lifting.lift_boxes(xyz, corners, map_from_camera, self.estimator, self.params, valid)
             for b, r in zip(boxes, results):
                 if r.note:
                     rospy.logwarn('object_mapping: %s box: %s', b.Class, r.note)
