@@ -7,7 +7,7 @@ seen, first/last seen) plus one state document (``_id`` ``"map_state"``,
 restores the map at once and reads only newer messages.  Other programs read
 the objects with e.g. ``db.objects.find({"kind": "object", "label": "cup"})``.
 
-A save writes the changed objects, deletes the replaced ones, and writes the state
+A save deletes the replaced objects, writes the changed ones, and writes the state
 last.  A save cut short (a kill -9 in the middle) leaves objects newer than the
 state or a wrong object count, which ``FusedMap.from_documents`` detects; the map
 is then rebuilt from the message history, which stays the source of truth.
@@ -52,9 +52,10 @@ class MapStore:
     def save(self, state, objects=(), deleted_ids=()):
         """Write changed object documents, delete ``deleted_ids``, then the state."""
         self.ensure_indexes()
-        ops = [ReplaceOne({'_id': doc['object_id']}, dict(doc, _id=doc['object_id'], kind='object'),
-                          upsert=True) for doc in objects]
-        ops += [DeleteOne({'_id': int(i)}) for i in deleted_ids]
+        # Deletes first, then objects and state: the replaces travel as one command.
+        ops = [DeleteOne({'_id': int(i)}) for i in deleted_ids]
+        ops += [ReplaceOne({'_id': doc['object_id']}, dict(doc, _id=doc['object_id'], kind='object'),
+                           upsert=True) for doc in objects]
         ops.append(ReplaceOne({'_id': STATE_ID}, dict(state, _id=STATE_ID, kind='state',
                                                       saved_at=time.time()), upsert=True))
         self.collection.bulk_write(ops, ordered=True)

@@ -1,0 +1,156 @@
+"""Map node benchmark: one fusion update and a restart with 1k, 10k and 100k stored arrays.
+
+The history is real: the pom_Arrays of the TUM fr1_desk frames through the detector
+and lifting (``test/tum_detections.py``), repeated with new message_ids up to N (a
+robot looking at the same desk again and again), filled with insert_many batches.
+The fused map of those N arrays is written to the ``objects`` collection as the map
+node saves it.  Then:
+
+``fusion_update_ms_median_<N>``  one update cycle of the map node after one new array
+    was stored: ``MessageStore.iter_since(last fused id)`` + ``FusedMap.update``.
+    Goal <= 2 ms and flat in N (the thesis re-read the whole collection every cycle).
+``map_save_ms_median_<N>``       writing the changed objects and the state (journaled).
+``restart_s_<N>``                start of the object_map_node process to the first
+    MarkerArray holding every object (restored from ``objects``, no history re-read).
+"""
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+import bson
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'test'))
+
+from tum_detections import tum_pom_arrays  # noqa: E402
+from yolo_store.fusion import FusedMap, FusionConfig, boxes_from_array  # noqa: E402
+from yolo_store.map_store import MapStore  # noqa: E402
+from yolo_store.server import LocalServer, free_port  # noqa: E402
+from yolo_store.store import MessageStore, to_document  # noqa: E402
+
+SIZES = (1000, 10000, 100000)
+UPDATES = 20
+FILL_BATCH = 2000
+
+
+def start_master():
+    port = free_port()
+    home = tempfile.mkdtemp(prefix='bench_fusion_ros_')
+    os.environ.update(ROS_MASTER_URI='http://localhost:%d' % port, ROS_HOSTNAME='localhost',
+                      ROS_HOME=home, ROS_LOG_DIR=os.path.join(home, 'log'))
+    proc = subprocess.Popen(['roscore', '-p', str(port)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    import rosgraph
+    deadline = time.monotonic() + 30
+    while not rosgraph.is_master_online():
+        if time.monotonic() > deadline:
+            raise RuntimeError('roscore did not start')
+        time.sleep(0.1)
+    return proc
+
+
+def node_executable():
+    from catkin.find_in_workspaces import find_in_workspaces
+    found = find_in_workspaces(['libexec'], project='yolo_store', path='object_map_node', first_match_only=True)
+    if not found:
+        raise RuntimeError('object_map_node not built (run `make setup`)')
+    return found[0]
+
+
+def fill(store, arrays, n):
+    templates = [to_document(a) for a in arrays]
+    for lo in range(1, n + 1, FILL_BATCH):
+        hi = min(lo + FILL_BATCH - 1, n)
+        store.insert_many([dict(templates[(i - 1) % len(templates)], _id=bson.ObjectId(), message_id=i)
+                           for i in range(lo, hi + 1)])
+
+
+def fused_map_of(arrays, n, config):
+    """The map the node makes of arrays 1..n (the same FusedMap, in this process)."""
+    boxes = [boxes_from_array(a)[0] for a in arrays]
+    fused = FusedMap(config)
+    for i in range(1, n + 1):
+        fused.update_boxes(i, boxes[(i - 1) % len(boxes)])
+    return fused
+
+
+def measure_restart(uri, n_objects, topic):
+    import rospy
+    from visualization_msgs.msg import Marker, MarkerArray
+    done = {}
+
+    def on_markers(msg):
+        if 'at' not in done and sum(m.action == Marker.ADD for m in msg.markers) == 2 * n_objects:
+            done['at'] = time.monotonic()
+
+    sub = rospy.Subscriber(topic, MarkerArray, on_markers, queue_size=5)
+    t0 = time.monotonic()
+    proc = subprocess.Popen([node_executable(), '__name:=bench_object_map', '_mongodb_uri:=' + uri,
+                             '/yolo_store/markers:=' + topic], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        while 'at' not in done:
+            if time.monotonic() - t0 > 120 or proc.poll() is not None:
+                return float('nan')
+            time.sleep(0.005)
+        return done['at'] - t0
+    finally:
+        sub.unregister()
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+
+
+def main():
+    arrays = tum_pom_arrays(step=2)
+    master = start_master()
+    import rospy
+    rospy.init_node('bench_fusion', anonymous=True, disable_signals=True)
+    config = FusionConfig()
+    try:
+        for n in SIZES:
+            server = LocalServer().start()
+            try:
+                store = MessageStore(server.uri)
+                maps = MapStore(server.uri)
+                fill(store, arrays, n)
+                fused = fused_map_of(arrays, n, config)
+                maps.replace_all(fused.state_document(), fused.object_documents())
+                # The node's state after a restart: the map restored from the objects collection.
+                state, docs = maps.load()
+                fused = FusedMap.from_documents(config, state, docs)
+                update_ms, save_ms = [], []
+                for k in range(UPDATES):
+                    store.insert(arrays[(n + k) % len(arrays)])
+                    t0 = time.perf_counter()
+                    result = fused.update(store.iter_since(fused.last_message_id, as_messages=True))
+                    t1 = time.perf_counter()
+                    maps.save(fused.state_document(), [fused.object_document(i) for i in result.changed],
+                              result.removed)
+                    t2 = time.perf_counter()
+                    assert result.arrays == 1
+                    update_ms.append((t1 - t0) * 1e3)
+                    save_ms.append((t2 - t1) * 1e3)
+                print('fusion_update_ms_median_%d: %.2f' % (n, np.median(update_ms)))
+                print('map_save_ms_median_%d: %.2f' % (n, np.median(save_ms)))
+                restart = measure_restart(server.uri, len(fused), '/bench_fusion/markers_%d' % n)
+                print('restart_s_%d: %.2f' % (n, restart))
+                print('objects_%d: %d' % (n, len(fused)))
+                sys.stdout.flush()
+                store.close()
+                maps.close()
+            finally:
+                server.cleanup()
+    finally:
+        rospy.signal_shutdown('done')
+        os.killpg(master.pid, signal.SIGINT)
+        master.wait(20)
+
+
+if __name__ == '__main__':
+    main()
