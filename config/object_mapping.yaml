@@ -20,3 +20,5 @@ box_shrink: 0.1                # cluster: fraction of the box cut off on each si
 cluster_gap: 0.04              # cluster: depth gap (m) separating object and background
 extent_percentile: 5.0         # cluster: extents from this percentile to 100 minus it
 min_points: 10                 # cluster: fewer valid points -> box dropped
+support_tolerance: 0.015       # cluster: m above the lowest layer still counted as the support surface
+max_points: 4000               # cluster: larger boxes are read on a pixel grid of about this many pixels

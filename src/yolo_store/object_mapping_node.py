@@ -98,7 +98,8 @@ class ObjectMappingNode:
             max_layers=int(p('max_layers', 3)), lying_factor=float(p('lying_factor', 7.0)),
             lying_height=float(p('lying_height', 0.05)), box_shrink=float(p('box_shrink', 0.1)),
             cluster_gap=float(p('cluster_gap', 0.04)),
-            extent_percentile=float(p('extent_percentile', 5.0)), min_points=int(p('min_points', 10)))
+            extent_percentile=float(p('extent_percentile', 5.0)), min_points=int(p('min_points', 10)),
+            support_tolerance=float(p('support_tolerance', 0.015)), max_points=int(p('max_points', 4000)))
         if self.estimator not in lifting.ESTIMATORS:
             rospy.logerr('unknown estimator "%s" (one of: %s); using "cluster"',
                          self.estimator, ', '.join(lifting.ESTIMATORS))

@@ -1,0 +1,41 @@
+"""Consistency of the two lifting estimators on TUM fr1/desk (every frame, real detector,
+ground-truth poses as map <- camera).
+
+For each static object seen in at least 10 frames (grouped by label and position):
+``mapping_spread_cm_<object>_<estimator>`` is the median distance of its centres from
+their median over the detections both estimators lifted (``_own`` over all detections
+that estimator lifted), and ``mapping_lifted_pct_<label>_<estimator>`` the share of a
+label's detections the estimator turned into a 3D box.
+"""
+import os
+import sys
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'test'))
+from helpers import shared_data  # noqa: E402
+from yolo_store import lifting, mapping_eval  # noqa: E402
+from yolo_store.detector import Detector  # noqa: E402
+
+LABELS = {'keyboard', 'tvmonitor', 'laptop', 'cup', 'mouse', 'chair', 'book'}
+
+
+def main(step=1):
+    obs = mapping_eval.observe_sequence(shared_data('tum_fr1_desk'), Detector(conf_threshold=0.35),
+                                        step=step, labels=LABELS)
+    groups = mapping_eval.group_objects(obs, min_count=10)
+    seen = {}
+    for label, n, row in mapping_eval.spread_table(obs, groups):
+        seen[label] = seen.get(label, 0) + 1
+        name = '%s_%d' % (label, seen[label])
+        print('mapping_spread_frames_%s: %d' % (name, n))
+        for e in lifting.ESTIMATORS:
+            common, own, count = row[e]
+            print('mapping_spread_cm_%s_%s: %.1f' % (name, e, common * 100))
+            print('mapping_spread_cm_%s_%s_own: %.1f' % (name, e, own * 100))
+            print('mapping_spread_detections_%s_%s_own: %d' % (name, e, count))
+    for label, frac in mapping_eval.lifted_fraction(obs).items():
+        for e in lifting.ESTIMATORS:
+            print('mapping_lifted_pct_%s_%s: %.0f' % (label.replace(' ', '_'), e, frac[e] * 100))
+
+
+if __name__ == '__main__':
+    main()
