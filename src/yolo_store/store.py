@@ -10,7 +10,8 @@ fields at the top level (nested messages as sub-documents, times as
 Query rules (they matter on servers that read every document inside the index bounds
 before applying sort or limit): every query is an indexed equality or a bounded
 ``message_id`` range; the highest id lives in one counter document and is never found
-by sorting or counting the collection.
+by sorting or counting the collection.  No query carries ``hint``: SecantusDB answers
+a hinted query with a full scan, while its planner picks the index by itself.
 """
 import datetime
 import io
@@ -249,7 +250,7 @@ class MessageStore:
             # A collection written without a counter (e.g. restored from a dump): find its
             # highest id once.  Afterwards the counter is kept current on every insert.
             top = self.collection.find_one({'message_id': {'$gt': INT32_MIN - 1}}, {'message_id': 1},
-                                           sort=[('message_id', pymongo.DESCENDING)], hint=MESSAGE_ID_INDEX)
+                                           sort=[('message_id', pymongo.DESCENDING)])
             start = top['message_id'] if top and isinstance(top.get('message_id'), int) else 0
             for _ in range(5):
                 try:
@@ -269,7 +270,7 @@ class MessageStore:
         # An insert whose counter update did not happen (crash in between) is found by
         # this range query, normally empty and always bounded by the index.
         above = [d['message_id'] for d in self.collection.find(
-            {'message_id': {'$gt': top}}, {'message_id': 1}, hint=MESSAGE_ID_INDEX)
+            {'message_id': {'$gt': top}}, {'message_id': 1})
             if isinstance(d.get('message_id'), int)]
         if above:
             top = max(above)
@@ -281,7 +282,7 @@ class MessageStore:
 
     def find_by_id(self, message_id, projection=None):
         self.ensure()
-        return self.collection.find_one({'message_id': int(message_id)}, projection, hint=MESSAGE_ID_INDEX)
+        return self.collection.find_one({'message_id': int(message_id)}, projection)
 
     # -- writes ---------------------------------------------------------------------
     def insert(self, array_msg_or_doc, inserted_by='', name='', message_id=None, reassign=True):
@@ -354,7 +355,7 @@ class MessageStore:
             hi = min(lo + width, top)
             cursor = self.collection.find({'message_id': {'$gt': lo, '$lte': hi}},
                                           sort=[('message_id', pymongo.ASCENDING)],
-                                          hint=MESSAGE_ID_INDEX, batch_size=max(width, 100))
+                                          batch_size=max(width, 100))
             found = 0
             for doc in cursor:
                 found += 1
