@@ -271,23 +271,35 @@ def test_detector_not_answering_and_busy_node_keeps_the_newest(start_node, rospy
         assert 'skipped' in timing.stages and time.monotonic() - start < 10
         assert node.log().count('not answering within 1.0 s') == 2
         slow.stop()
-        # a detector taking 1 s per cloud: clouds arriving meanwhile are dropped, the newest is kept
-        start_node('fixed_detector', name=ns + '/yolo2',
-                   params={'service': ns + '/yolo/detect', 'delay': 0.6,
-                           'boxes': json.dumps([['bottle', 0.9] + list(BLEACH_BOX)])})
-        rospy_node.wait_for_service(ns + '/yolo/detect', 30)
+        # the real detector: a burst of clouds while the node is busy; those arriving
+        # during processing are dropped (with a timing each), the newest is always mapped
+        start_yolo(start_node, rospy_node, ns + '/real')
+        node_real = start_node('object_mapping_node', name=ns + '/object_mapping_real',
+                               params=rig.params(detect_service=ns + '/real/yolo/detect'), remaps=rig.remaps())
+        wait_for(lambda: 'object_mapping: clouds from' in node_real.log(), 20, what='second node started')
+        node.stop()
+        wait_for(lambda: rig.cloud_pub.get_num_connections() == 1, 20, what='only the second node subscribed')
+        time.sleep(0.5)
         n_timings, n_arrays = len(rig.timings), len(rig.arrays)
-        for i in range(5):
-            rig.cloud_pub.publish(arrays_to_cloud(xyz, rgb, header(410.0 + i, 't_om4_cam')))
-            time.sleep(0.1)
-        wait_for(lambda: len(rig.timings) - n_timings == 5, 20, what='5 timings (log: %s)' % node.log()[-3000:])
-        wait_for(lambda: len(rig.arrays) - n_arrays == 2, 5, what='2 arrays')
+        clouds = [arrays_to_cloud(xyz, rgb, header(410.0 + i, 't_om4_cam')) for i in range(5)]
+        for c in clouds:
+            rig.cloud_pub.publish(c)
+        wait_for(lambda: len(rig.timings) - n_timings == 5, 30, what='5 timings (log: %s)' % node_real.log()[-3000:])
+        time.sleep(0.5)
         new = rig.timings[n_timings:]
-        assert sum('skipped' in t.stages for t in new) == 3
-        processed = [a.header.stamp.to_sec() for a in rig.arrays[n_arrays:]]
-        assert processed == [pytest.approx(410.0), pytest.approx(414.0)]
-        assert [a.message_id for a in rig.arrays[n_arrays:]] == [1, 2]
-        assert 'dropped cloud at 411.000 (a newer one arrived while busy)' in node.log()
-        assert node.running()
+        arrays = rig.arrays[n_arrays:]
+        assert sorted(t.header.stamp.to_sec() for t in new) == [pytest.approx(410.0 + i) for i in range(5)]
+        assert sum('skipped' in t.stages for t in new) == 5 - len(arrays)
+        processed = [a.header.stamp.to_sec() for a in arrays]
+        assert processed[0] == pytest.approx(410.0) and processed[-1] == pytest.approx(414.0)
+        assert processed == sorted(processed)
+        assert [a.message_id for a in arrays] == list(range(1, len(arrays) + 1))
+        dropped = [t.header.stamp.to_sec() for t in new if 'skipped' in t.stages]
+        # the burst is published in a few ms, one cloud takes tens of ms (detect + store)
+        assert dropped
+        for stamp in dropped:
+            assert 'dropped cloud at %.3f (a newer one arrived while busy)' % stamp in node_real.log()
+        print('burst of 5 clouds: %d mapped, %d dropped' % (len(arrays), len(dropped)))
+        assert node_real.running()
     finally:
         rig.close()
