@@ -59,11 +59,19 @@ def main():
     images = [load_rgb(f.rgb_path) for f in frames[::step][:N_FRAMES]]
     assert images[0].shape == (480, 640, 3)
 
-    for width, height in ((320, 320), (416, 320), (416, 416)):
-        for threads in (1, 2):
-            detector = Detector(input_size=(width, height), threads=threads)
-            print('detector_ms_median_%dx%d_t%d: %.1f'
-                  % (width, height, threads, median_ms(detector.detect, images)), flush=True)
+    # Every configuration runs on each frame in turn, so load from other processes
+    # spreads over all of them alike instead of hitting one.
+    detectors = {(w, h, t): Detector(input_size=(w, h), threads=t)
+                 for w, h in ((320, 320), (416, 320), (416, 416)) for t in (1, 2)}
+    times = {key: [] for key in detectors}
+    for i, rgb in enumerate(images[:3] + images):
+        for key, detector in detectors.items():
+            t = time.perf_counter()
+            detector.detect(rgb)
+            if i >= 3:  # the first three are warm-up
+                times[key].append(time.perf_counter() - t)
+    for (w, h, t), values in times.items():
+        print('detector_ms_median_%dx%d_t%d: %.1f' % (w, h, t, 1000.0 * float(np.median(values))), flush=True)
 
     detector = Detector(input_size=(416, 320), threads=2)
     print('detector_preprocess_ms_median_416x320: %.2f' % median_ms(detector.letterbox, images), flush=True)
