@@ -220,6 +220,7 @@ def test_bad_input_is_named_and_skipped(start_node, rospy_node, mongo_server, tm
 
         expect_skip(arrays_to_cloud(xyz, rgb, header(305.0, 't_om3_nan')), 'no transform map <- t_om3_nan')
         assert 'nan value in the transform' in node.log()        # tf2's own reason
+        assert 'tf2 ignores transforms containing NaN' in node.log()
 
         # a moving frame known only at stamp 306: a cloud at 316 is skipped, not mapped with 306's pose
         t = TransformStamped()

@@ -246,9 +246,13 @@ class ObjectMappingNode:
             tf = self.tf_buffer.lookup_transform(self.map_frame, frame, stamp, rospy.Duration(self.tf_timeout))
         except (tf2_ros.LookupException, tf2_ros.ConnectivityException,
                 tf2_ros.ExtrapolationException, tf2_ros.TransformException) as e:
-            raise CloudSkipped('no transform %s <- %s at the cloud stamp %.3f within %.2f s '
-                               '(a NaN transform is rejected by tf2 too): %s'
-                               % (self.map_frame, frame, stamp.to_sec(), self.tf_timeout, e))
+            hint = ''
+            if 'does not exist' in str(e):
+                # tf2 drops transforms containing NaN (its TF_NAN_INPUT error), so such a
+                # frame looks unknown here
+                hint = ' (if it is broadcast: tf2 ignores transforms containing NaN, see TF_NAN_INPUT)'
+            raise CloudSkipped('no transform %s <- %s at the cloud stamp %.3f within %.2f s: %s%s'
+                               % (self.map_frame, frame, stamp.to_sec(), self.tf_timeout, str(e).strip(), hint))
         m = transform_to_matrix(tf)
         problem = lifting.transform_problem(m)
         if problem:
