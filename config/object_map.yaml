@@ -20,5 +20,32 @@ merge_across_classes: false        # true: a box merges into objects of any clas
 confusable_classes:                # classes a box may merge across (the thesis's orange seen as apple)
   - [apple, orange]
 # Markers
-marker_alpha: 0.8
+marker_alpha: 0.6
 text_height: 0.06                  # m, height of the label text
+# Moved and removed objects, queries (README "Queries, moved and removed objects").
+# cloud_topic is set by the launch file: the organized cloud the mapping node reads.
+evidence_enabled: true             # compare the map with the cloud of every fused pom_Array
+camera_frame: head_rgbd_sensor_rgb_frame   # frame of clouds whose header has none
+tf_timeout: 0.5                    # s to wait for map <- camera at a cloud's stamp
+frame_downsample: 2                # keep every 2nd pixel of every 2nd row of a cloud's depth
+frame_buffer: 60                   # clouds kept until their pom_Array is fused ...
+frame_buffer_s: 5.0                # ... for at most this many seconds
+names: coco.names                  # detector class names: a query for one absent from the map answers "none"
+evidence:
+  margin: 0.1                      # m beyond the object's far side that counts as free space
+  size_factor: 1.0                 # times the object's half extent along the viewing ray
+  window_fraction: 0.5             # depth window half width / the object's projected half size
+  window_min_px: 2
+  window_max_px: 15
+  min_valid_fraction: 0.3          # fewer valid depth pixels in the window: no evidence
+  free_fraction: 0.6               # share of the window beyond the object for negative evidence
+  occluded_fraction: 0.3           # share of the window in front of the object: occluded
+  min_range: 0.1                   # m; closer centres count as behind the camera
+  border_px: 0                     # centres this close to the image border count as outside
+persistence:                       # persistence filter (Rosen, Mason, Leonard, ICRA 2016)
+  p_miss: 0.1                      # P(free space seen | object there)
+  p_false: 0.05                    # P(a box matched | object gone)
+  survival_kind: exponential       # prior on how long an object stays: exponential or weibull
+  survival_mean_s: 3600.0          # exponential: expected stay (s); weibull: its scale
+  survival_shape: 1.0              # weibull shape
+  removal_threshold: 0.1           # belief below which an object leaves the map

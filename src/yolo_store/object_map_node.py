@@ -8,6 +8,15 @@ so a restart restores the map at once, and publishes the markers
 rate.  It polls the database at ``poll_rate`` and wakes at once when the mapping
 node announces a stored array on ``/yolo_store/pom_array``.
 
+Moved and removed objects: the node keeps a compact frame of every cloud
+(``persistence.prepare_frame``, pose by tf2 at the cloud's stamp); when it fuses
+the pom_Array of that stamp, the array's matches are positive evidence and the
+cloud gives negative evidence where an object's place is seen empty
+(``persistence.PersistenceTracker``); objects whose belief falls below the
+threshold leave the map and are marked ``removed`` in the ``objects`` collection.
+Services: ``~get_objects``, ``~query_objects`` (``yolo_store.query``),
+``~delete_object`` and ``~clear_map`` (to ``objects_trash``).
+
 Every change of the map goes through ``_commit``, which saves it and publishes
 the markers; services that change the map (delete, clear) and evidence steps
 that remove objects use the same path.
@@ -17,15 +26,26 @@ import time
 
 import pymongo.errors
 import rospy
+import tf2_ros
 from geometry_msgs.msg import Point, Vector3
+from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
+
+from yolo_store.cloud import CloudError, cloud_to_arrays
+from yolo_store.darknet import read_names
+from yolo_store.detector import canonical_label, resolve_model_file
 
 from yolo_store.fusion import FusedMap, FusionConfig, FusionConfigError, UpdateResult
 from yolo_store.map_store import MapStore
 from yolo_store.markers import MarkerBuilder
 from yolo_store.msg import MapObject, pom_Array
-from yolo_store.srv import GetObjects, GetObjectsResponse
+from yolo_store.persistence import (EvidenceError, EvidenceParams, FrameBuffer, PersistenceError,
+                                    PersistenceParams, PersistenceTracker, prepare_frame)
+from yolo_store.query import QueryError, find_by_id, run_query
+from yolo_store.srv import (ClearMap, ClearMapResponse, DeleteObject, DeleteObjectResponse, GetObjects,
+                            GetObjectsResponse, QueryObjects, QueryObjectsResponse)
 from yolo_store.store import MessageStore
+from yolo_store.transforms import transform_to_matrix
 
 FUSION_PARAMS = ('confidence_threshold', 'excluded_classes', 'sphere_classes', 'cylinder_classes',
                  'shape_scale', 'weight_increment', 'match_radius_factor', 'merge_across_classes',
@@ -43,10 +63,10 @@ def ns_to_time(ns):
     return rospy.Time(int(ns // 1000000000), int(ns % 1000000000))
 
 
-def to_map_object(obj, shape):
+def to_map_object(obj, shape, belief=1.0):
     return MapObject(id=obj.id, label=obj.label, label_share=obj.label_share,
                      position=Point(*obj.position), size=Vector3(*obj.size), shape=shape,
-                     weight=obj.weight, belief=1.0, times_seen=obj.times_seen,
+                     weight=obj.weight, belief=belief, times_seen=obj.times_seen,
                      first_seen=ns_to_time(obj.first_seen_ns), last_seen=ns_to_time(obj.last_seen_ns),
                      removed=False)
 
@@ -92,7 +112,7 @@ class ObjectMapNode:
         self.lock = threading.RLock()
         self.fused = FusedMap(self.config)
         self.markers = MarkerBuilder(self.map_frame, self.config.shape_scale,
-                                     alpha=float(p('marker_alpha', 0.8)),
+                                     alpha=float(p('marker_alpha', 0.6)),
                                      text_height=float(p('text_height', 0.06)))
         self.history = MessageStore(self.uri, self.database, self.collection, logger=_OnceLogger())
         self.map_store = MapStore(self.uri, self.database, self.objects_collection)
@@ -101,8 +121,32 @@ class ObjectMapNode:
         self._rewrite = False          # the stored map is unusable: rewrite it entirely
         self._wake = threading.Event()
 
+        # Moved and removed objects: evidence from the clouds of the fused arrays.
+        self.evidence_enabled = bool(p('evidence_enabled', True))
+        self.cloud_topic = p('cloud_topic', '/hsrb/head_rgbd_sensor/depth_registered/rectified_points')
+        self.camera_frame = p('camera_frame', 'head_rgbd_sensor_rgb_frame')
+        self.tf_timeout = float(p('tf_timeout', 0.5))
+        self.frame_downsample = int(p('frame_downsample', 2))
+        try:
+            self.tracker = PersistenceTracker(PersistenceParams.from_dict(p('persistence', {})),
+                                              EvidenceParams.from_dict(p('evidence', {})))
+        except (EvidenceError, PersistenceError, TypeError) as e:
+            rospy.logerr('object_map: bad evidence/persistence parameters (%s); using the defaults', e)
+            self.tracker = PersistenceTracker()
+        self.frames = FrameBuffer(int(p('frame_buffer', 60)), float(p('frame_buffer_s', 5.0)))
+        self._belief_changed = set()   # ids whose belief changed since the last save
+        self._marked_removed = {}      # id -> (time, belief) of objects that left the map, not yet saved
+        self.known_labels = self._known_labels(p('names', 'coco.names'))
+
         self.marker_pub = rospy.Publisher('/yolo_store/markers', MarkerArray, queue_size=1, latch=True)
         rospy.Service('~get_objects', GetObjects, self.handle_get_objects)
+        rospy.Service('~query_objects', QueryObjects, self.handle_query)
+        rospy.Service('~delete_object', DeleteObject, self.handle_delete)
+        rospy.Service('~clear_map', ClearMap, self.handle_clear)
+        if self.evidence_enabled:
+            self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(30))
+            self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
+            rospy.Subscriber(self.cloud_topic, PointCloud2, self.on_cloud, queue_size=2, buff_size=2 ** 24)
         rospy.Subscriber('/yolo_store/pom_array', pom_Array, lambda _msg: self._wake.set(), queue_size=10)
 
     # ---- start-up ------------------------------------------------------------------
@@ -130,6 +174,7 @@ class ObjectMapNode:
             return
         with self.lock:
             self.fused = fused
+            self.tracker.restore(docs)
         rospy.loginfo('object_map: restored %d objects fused through message_id %d from %s.%s',
                       len(fused), fused.last_message_id, self.database, self.objects_collection)
 
@@ -148,11 +193,16 @@ class ObjectMapNode:
         """Fuse what is new, save, publish; returns the number of arrays fused."""
         arrays = self.read_new_arrays()
         if not arrays:
-            if self._pending.changed or self._pending.removed or self._rewrite:
+            if self._pending.changed or self._pending.removed or self._rewrite or self._marked_removed:
                 self._commit(UpdateResult())
             return 0
         with self.lock:
-            result = self.fused.update(arrays)
+            result = UpdateResult()
+            for array in arrays:  # one at a time: the evidence step needs each array's matches
+                one = self.fused.update([array])
+                result.merge(one)
+                if one.arrays:
+                    self._evidence(array, one)
         for message_id, problem in result.problems[:20]:
             rospy.logwarn('object_map: message_id %d: %s (box left out)', message_id, problem)
         if result.arrays:
@@ -174,12 +224,18 @@ class ObjectMapNode:
         with self.lock:
             state = self.fused.state_document()
             if self._rewrite:
-                docs = self.fused.object_documents()
+                ids = [o.id for o in self.fused.objects()]
             else:
-                docs = [self.fused.object_document(i) for i in sorted(self._pending.changed)
-                        if self.fused.get(i) is not None]
+                ids = sorted(i for i in self._pending.changed | self._belief_changed if self.fused.get(i) is not None)
+            docs = [dict(self.fused.object_document(i), **self.tracker.document_fields(self.fused.get(i)))
+                    for i in ids]
             removed = sorted(self._pending.removed)
+            marked = dict(self._marked_removed)
         try:
+            for object_id, (t, belief) in sorted(marked.items()):
+                self.map_store.collection.update_one(
+                    {'_id': object_id, 'kind': 'object'},
+                    {'$set': {'kind': 'removed', 'removed': True, 'removed_at': t, 'belief': belief}})
             if self._rewrite:
                 self.map_store.replace_all(state, docs)
             else:
@@ -189,6 +245,55 @@ class ObjectMapNode:
             return
         self._pending = UpdateResult()
         self._rewrite = False
+        self._belief_changed -= set(ids)
+        for object_id in marked:
+            self._marked_removed.pop(object_id, None)
+
+    # ---- moved and removed objects -------------------------------------------------
+    def on_cloud(self, msg):
+        """Keep a compact frame of every cloud, for the evidence of its array once fused."""
+        frame_id = msg.header.frame_id or self.camera_frame
+        try:
+            xyz, _ = cloud_to_arrays(msg, need_color=False)
+            tf = self.tf_buffer.lookup_transform(self.map_frame, frame_id, msg.header.stamp,
+                                                 rospy.Duration(self.tf_timeout))
+            frame = prepare_frame(msg.header.stamp.to_nsec(), xyz, transform_to_matrix(tf),
+                                  downsample=self.frame_downsample)
+        except (CloudError, EvidenceError, tf2_ros.TransformException) as e:
+            rospy.logwarn_throttle(10, 'object_map: cloud at %.3f (frame "%s") gives no evidence: %s'
+                                   % (msg.header.stamp.to_sec(), frame_id, e))
+            return
+        with self.lock:
+            self.frames.put(frame)
+
+    def _evidence(self, array, result):
+        """Beliefs after one fused array: positive for its matches, from its cloud for the rest."""
+        self.tracker.forget(result.removed)
+        stamp_ns = array.header.stamp.to_nsec()
+        frame = self.frames.pop(stamp_ns)
+        if frame is None:  # no cloud (e.g. a rebuild from the history): only the detections count
+            self.tracker.detected(result.changed, stamp_ns * 1e-9, {i: self.fused.get(i) for i in result.changed})
+            self._belief_changed |= result.changed
+            return
+        objects = self.fused.objects()
+        vis, gone = self.tracker.step(objects, frame, result.changed)
+        ids = [o.id for o in objects]
+        self._belief_changed |= {ids[j] for j in vis.evidence.nonzero()[0]}
+        for object_id in gone:
+            obj = self.fused.remove(object_id)
+            self._marked_removed[object_id] = (frame.t, gone[object_id])
+            rospy.loginfo('object_map: object %d (%s at %.2f %.2f %.2f) left the map: its place was seen empty',
+                          object_id, obj.label, *obj.position)
+        if gone:
+            self.publish_markers()
+
+    def _known_labels(self, names):
+        try:
+            return [canonical_label(n) for n in read_names(resolve_model_file(names))]
+        except OSError as e:
+            rospy.logwarn('object_map: detector class names %s not readable (%s); queries know only '
+                          'the labels in the map', names, e)
+            return []
 
     def publish_markers(self, _event=None):
         with self.lock:
@@ -196,10 +301,59 @@ class ObjectMapNode:
         self.marker_pub.publish(array)
 
     # ---- services ------------------------------------------------------------------
+    def _map_object(self, obj):
+        return to_map_object(obj, self.fused.shape_of(obj), self.tracker.probability(obj))
+
     def handle_get_objects(self, _req):
         with self.lock:
-            objects = [to_map_object(o, self.fused.shape_of(o)) for o in self.fused.objects()]
+            objects = [self._map_object(o) for o in self.fused.objects()]
         return GetObjectsResponse(objects=objects)
+
+    def handle_query(self, req):
+        with self.lock:
+            try:
+                r = run_query(self.fused.objects(), req.mode, req.label, req.point, req.radius, req.k,
+                              req.reference_label, known_labels=self.known_labels)
+            except QueryError as e:
+                rospy.logwarn('object_map: query refused: %s', e)
+                return QueryObjectsResponse(success=False, message=str(e))
+            objects = [self._map_object(o) for o in r.objects]
+        return QueryObjectsResponse(success=True, message=r.message, objects=objects, distances=r.distances)
+
+    def _trash(self, ids, reason):
+        """Move objects to the trash collection, then out of the map; returns (count, error text)."""
+        if self.persist:
+            try:
+                self.map_store.move_to_trash(ids, reason=reason)
+            except DB_ERRORS as e:
+                return 0, 'database not reachable (%s): nothing deleted' % short_error(e)
+        for object_id in ids:
+            self.fused.remove(object_id)
+        self.tracker.forget(ids)
+        self._commit(UpdateResult(removed=set(ids)))
+        return len(ids), ''
+
+    def handle_delete(self, req):
+        with self.lock:
+            try:
+                find_by_id(self.fused.objects(), req.id)
+            except QueryError as e:
+                return DeleteObjectResponse(success=False, message=str(e))
+            n, error = self._trash([req.id], 'delete_object')
+        if error:
+            rospy.logwarn('object_map: delete_object %d: %s', req.id, error)
+            return DeleteObjectResponse(success=False, message=error)
+        rospy.loginfo('object_map: object %d deleted (moved to %s_trash)', req.id, self.objects_collection)
+        return DeleteObjectResponse(success=True, message='object %d moved to %s_trash' % (req.id, self.objects_collection))
+
+    def handle_clear(self, _req):
+        with self.lock:
+            n, error = self._trash([o.id for o in self.fused.objects()], 'clear_map')
+        if error:
+            rospy.logwarn('object_map: clear_map: %s', error)
+            return ClearMapResponse(success=False, removed=0, message=error)
+        rospy.loginfo('object_map: map cleared, %d objects moved to %s_trash', n, self.objects_collection)
+        return ClearMapResponse(success=True, removed=n, message='%d objects moved to %s_trash' % (n, self.objects_collection))
 
     # ---- main loop -----------------------------------------------------------------
     def spin(self):
