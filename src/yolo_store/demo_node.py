@@ -221,6 +221,13 @@ def main(argv=None):
     ap.add_argument('--timing-topic', default='/yolo_store/timing')
     ap.add_argument('--package', default=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
     args = ap.parse_args(argv)
+    import rosgraph
+    deadline = time.monotonic() + 60
+    while not rosgraph.is_master_online():     # roslaunch starts the master beside this process
+        if time.monotonic() > deadline:
+            say('no ROS master at %s after 60 s (see %s/launch.log)' % (os.environ.get('ROS_MASTER_URI'), args.out))
+            return 1
+        time.sleep(0.2)
     rospy.init_node('demo', disable_signals=True)
     demo = Demo(args)
     try:
