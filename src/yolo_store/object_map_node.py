@@ -220,6 +220,8 @@ class ObjectMapNode:
             self.publish_markers()
         if not self.persist:
             self._pending = UpdateResult()
+            self._belief_changed.clear()
+            self._marked_removed.clear()
             return
         with self.lock:
             state = self.fused.state_document()
