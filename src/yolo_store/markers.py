@@ -25,7 +25,7 @@ def label_text(obj):
 class MarkerBuilder:
     """Builds the MarkerArray of a map; remembers what it published for the DELETEs."""
 
-    def __init__(self, frame_id='map', shape_scale=None, alpha=0.8, text_height=0.06,
+    def __init__(self, frame_id='map', shape_scale=None, alpha=0.6, text_height=0.06,
                  text_offset=0.05, delete_repeats=5):
         self.frame_id = frame_id
         self.shape_scale = dict(shape_scale or {})
