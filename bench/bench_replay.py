@@ -39,14 +39,19 @@ def main():
          'mongodb_uri:=mongodb://127.0.0.1:%d/?directConnection=true' % db_port, 'max_frames:=%d' % args.frames,
          'environment:=bench'], stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     try:
+        import rosgraph
         import rospy
         from std_msgs.msg import Bool
+        while not rosgraph.is_master_online() and launch.poll() is None:
+            time.sleep(0.2)
         from yolo_store.msg import StageTiming
         rospy.init_node('bench_replay', disable_signals=True)
         arrivals, done = [], []
         stages = {}
 
         def on_timing(msg):
+            if msg.node.strip('/') != 'object_mapping':     # one message per frame: the mapping node's
+                return
             arrivals.append(time.monotonic())
             for name, ms in zip(msg.stages, msg.ms):
                 stages.setdefault(name, []).append(ms)

@@ -34,6 +34,8 @@
     <param name="cloud_topic" value="$(arg cloud_topic)"/>
     <param name="camera_frame" value="$(arg camera_frame)"/>
     <rosparam param="wait_for" subst_value="true">$(arg wait_for)</rosparam>
+    <!-- Frames are acknowledged by the mapping node (other nodes may report timings too). -->
+    <param name="lockstep_node" value="object_mapping"/>
     <!-- The clock runs on after the last frame, so RViz and timers keep working. -->
     <param name="linger" value="-1"/>
   </node>

@@ -163,7 +163,7 @@ class Demo:
                 say('the sequence did not end within %.0f s; reporting what was mapped' % a.timeout)
                 break
             if a.rviz == 'headless' and self.rviz is None and a.total_frames:
-                n = self.recorder.messages
+                n = self.recorder.per_node.get('object_mapping', 0)
                 elapsed = time.monotonic() - t0
                 if n > 20 and (a.total_frames - n) * elapsed / n < a.rviz_lead_s:
                     self.start_rviz()     # late, so rendering does not slow the run; ready for the end
@@ -173,8 +173,8 @@ class Demo:
         self.start_rviz()
         objects = self.objects()
         save_entries(previous_path, demo_report.sort_entries(objects), TABLE_COLUMNS)
-        say('sequence done: %d timing messages in %.0f s; %d objects in the map:' % (
-            self.recorder.messages, wall, len(objects)))
+        say('sequence done: %d frames through the mapping node in %.0f s; %d objects in the map:' % (
+            self.recorder.per_node.get('object_mapping', 0), wall, len(objects)))
         print(demo_report.object_table(objects))
         if previous_entries:
             same, now, before, diff = demo_report.compare_maps(objects, previous_entries, tolerance=0.25)

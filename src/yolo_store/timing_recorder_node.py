@@ -12,6 +12,7 @@ class TimingRecorder:
         self.writer = CsvWriter(path)
         self.rows = []
         self.messages = 0
+        self.per_node = {}
         self.sub = rospy.Subscriber(topic, StageTiming, self._on_timing, queue_size=1000)
 
     def _on_timing(self, msg):
@@ -21,6 +22,8 @@ class TimingRecorder:
                           msg.node, len(msg.stages), len(msg.ms), len(rows))
         self.rows.extend(rows)
         self.messages += 1
+        node = msg.node.strip('/')
+        self.per_node[node] = self.per_node.get(node, 0) + 1
         self.writer.write(rows)
 
     def close(self):
