@@ -119,7 +119,7 @@ def _param_str(v):
         return 'true' if v else 'false'
     if isinstance(v, (list, dict)):
         import yaml
-        return yaml.safe_dump(v, default_flow_style=True).strip()
+        return yaml.safe_dump(v, default_flow_style=True, width=float('inf')).strip()
     return str(v)
 
 

@@ -48,7 +48,18 @@ fi
 
 # --- 4. catkin workspace ------------------------------------------------------------
 mkdir -p "$WS/src"
-[ -L "$WS/src/yolo_store" ] || ln -sfn "$ROOT" "$WS/src/yolo_store"
+# The package folder in the workspace links every top-level entry of the repo
+# except .build itself: a link to the whole repo would contain the workspace
+# again, a loop that makes rosrun find each executable several times.
+PKG="$WS/src/yolo_store"
+[ -L "$PKG" ] && rm "$PKG"
+mkdir -p "$PKG"
+for entry in "$ROOT"/* "$ROOT"/.ci; do
+  name="$(basename "$entry")"
+  case "$name" in .build|demo_out) continue ;; esac
+  [ -L "$PKG/$name" ] || ln -sfn "$entry" "$PKG/$name"
+done
+for link in "$PKG"/*; do [ -e "$link" ] || rm -f "$link"; done
 ws_hash="$( (cd "$ROOT" && ls scripts test/nodes 2>/dev/null; cat CMakeLists.txt package.xml setup.py msg/* srv/*) | sha256sum | cut -c1-16)"
 if [ "$(cat "$WS/.ws_hash" 2>/dev/null)" != "$ws_hash" ] || [ ! -f "$WS/devel/setup.bash" ]; then
   log "catkin_make"
