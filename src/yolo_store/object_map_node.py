@@ -98,6 +98,7 @@ class ObjectMapNode:
         self.publish_rate = float(p('publish_rate', 1.0))
         self.max_arrays_per_update = int(p('max_arrays_per_update', 2000))
         self.persist = bool(p('persist', True))
+        self.rebuild = bool(p('rebuild', False))
         self.retry_s = float(p('db_retry_s', 2.0))
         fusion_params = {k: rospy.get_param('~' + k) for k in FUSION_PARAMS if rospy.has_param('~' + k)}
         try:
@@ -152,9 +153,14 @@ class ObjectMapNode:
     # ---- start-up ------------------------------------------------------------------
     def restore(self):
         """Load the stored map (or rebuild it from the history); blocks until the DB answers."""
+        if self.rebuild or not self.persist:
+            rospy.loginfo('object_map: %s; fusing the whole message history',
+                          'rebuild requested' if self.rebuild else 'persist is off')
+            self._rewrite = self.persist
+            return
         while not rospy.is_shutdown():
             try:
-                state, docs = self.map_store.load() if self.persist else (None, [])
+                state, docs = self.map_store.load()
                 break
             except DB_ERRORS as e:
                 rospy.logwarn_throttle(10, 'object_map: database %s not reachable (%s); retrying' % (self.uri, short_error(e)))
