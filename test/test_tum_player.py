@@ -10,6 +10,7 @@ from helpers import shared_data, wait_for
 from yolo_store import tum
 from yolo_store.cloud import cloud_to_arrays
 from yolo_store.image import image_to_rgb
+from yolo_store.tum_player import progress_line
 
 
 class Capture:
@@ -203,3 +204,11 @@ def test_missing_folder_is_a_clear_error(rospy_node, start_node, tmp_path):
     player = start_node('play_tum', name='test_player_bad', params=dict(data=str(tmp_path / 'nothing')))
     wait_for(lambda: not player.running(), 30, what='the player to exit')
     assert 'is not a TUM RGB-D sequence' in player.log()
+
+
+def test_progress_line():
+    line = progress_line(123, 573, 15.0, width=10)
+    assert line.startswith('[##........]') and ' 123/573 frames' in line
+    assert '15.0 fps' in line and 'ETA 0:30' in line          # 450 frames left at 15 fps
+    assert 'no-pose 2' in progress_line(1, 10, 0.0, skipped=2) and 'ETA --:--' in progress_line(1, 10, 0.0)
+    assert progress_line(10, 10, 30.0, timeouts=1).endswith('timeouts 1')

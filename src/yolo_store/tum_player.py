@@ -234,7 +234,8 @@ class TumPlayerNode:
 
     # ------------------------------------------------------------------ lock-step
     def _on_timing(self, msg):
-        if self.lockstep_node and msg.node.strip('/') != self.lockstep_node:
+        node = msg.node.strip('/')
+        if self.lockstep_node and node != self.lockstep_node and not node.endswith('/' + self.lockstep_node):
             return
         with self._ack_cv:
             self._acked.add(msg.header.stamp.to_nsec())
