@@ -29,6 +29,7 @@
     <param name="mongodb_uri" value="$(arg mongodb_uri)"/>
     <param name="map_frame" value="$(arg map_frame)"/>
     <param name="cloud_topic" value="$(arg cloud_topic)"/>
+    <param name="camera_frame" value="$(arg camera_frame)"/>
   </node>
 
   <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(find yolo_store)/rviz/yolo_store.rviz"/>
