@@ -14,10 +14,27 @@ if [ ! -d "$DATA" ]; then
   exit 2
 fi
 DATA="$(cd "$DATA" && pwd)"
+[ -n "${VIRTUAL_ENV:-}" ] || source "$ROOT/.build/setup.bash"
+# A clear message now rather than a player that stops at once.
+python3 - "$DATA" <<'PY' || exit 2
+import os, sys
+from yolo_store import tum
+folder = sys.argv[1]
+try:
+    frames = tum.read_frames(folder)
+    if not os.path.exists(os.path.join(folder, 'groundtruth.txt')):
+        raise FileNotFoundError('%s has no groundtruth.txt (the camera poses)' % folder)
+    traj = tum.Trajectory.load(os.path.join(folder, 'groundtruth.txt'))
+except (OSError, ValueError, IndexError) as e:
+    sys.exit('demo: %s' % e)
+n = sum(traj.pose_at(f.stamp) is not None for f in frames)
+if n == 0:
+    sys.exit('demo: no frame of %s has a ground-truth pose' % folder)
+print('[demo] %s: %d frames, %d with a ground-truth pose' % (folder, len(frames), n))
+PY
 OUT="${DEMO_OUT:-$ROOT/demo_out}"
 mkdir -p "$OUT"
 OUT="$(cd "$OUT" && pwd)"
-[ -n "${VIRTUAL_ENV:-}" ] || source "$ROOT/.build/setup.bash"
 
 # The demo keeps its ROS home (logs, and the database of environment "demo") in demo_out,
 # so a run starts from the map the previous run persisted; `make clean` or FRESH=1 forget it.

@@ -54,6 +54,16 @@ class Demo:
     def _on_done(self, msg):
         self.done = bool(msg.data)
 
+    def player_alive(self):
+        import rosgraph
+        try:
+            rosgraph.Master(rospy.get_name()).lookupNode(self.args.player)
+            return True
+        except rosgraph.MasterError:
+            return False
+        except Exception:      # master unreachable: judged at the next check
+            return True
+
     # ---------------------------------------------------------------- map access
     def objects(self):
         self.get_objects.wait_for_service(timeout=60)
@@ -158,10 +168,23 @@ class Demo:
 
         t0 = time.monotonic()
         deadline = t0 + a.timeout
+        next_check, player_seen = t0, False
         while not self.done and not rospy.is_shutdown():
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            if now > deadline:
                 say('the sequence did not end within %.0f s; reporting what was mapped' % a.timeout)
                 break
+            if now >= next_check:
+                next_check = now + 2.0
+                alive = self.player_alive()
+                player_seen = player_seen or alive
+                if player_seen and not alive and not self.done:
+                    say('the player %s ended before the end of the sequence (see %s/launch.log); '
+                        'reporting what was mapped' % (a.player, self.out))
+                    break
+                if not player_seen and now - t0 > 120:
+                    say('the player %s did not start within 120 s (see %s/launch.log)' % (a.player, self.out))
+                    break
             if a.rviz == 'headless' and self.rviz is None and a.total_frames:
                 n = self.recorder.per_node.get('object_mapping', 0)
                 elapsed = time.monotonic() - t0
