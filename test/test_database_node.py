@@ -122,3 +122,38 @@ def test_rostest_database_interface(ros_master, tmp_path):
     assert result.returncode == 0, out[-4000:]
     assert 'RESULT: SUCCESS' in out and '* TESTS: 1' in out, out[-4000:]
     assert '[passed]' in out
+
+
+def _children(pid):
+    out = subprocess.run(['pgrep', '-P', str(pid)], stdout=subprocess.PIPE).stdout.decode().split()
+    return [int(p) for p in out]
+
+
+def test_mongo_server_node_serves_the_environment_dir_restarts_and_stops(start_node, rospy_node, tmp_path):
+    import pymongo
+    from yolo_store.server import server_uri
+    port = free_port()
+    uri = server_uri('127.0.0.1', port)
+    ros_home = tmp_path / 'home'
+    node = start_node('mongo_server', name='test_mongo_server_1',
+                      params={'mongodb_uri': uri, 'environment': 'kitchen', 'check_period_s': 0.2},
+                      env={'ROS_HOME': str(ros_home)})
+    wait_for(lambda: 'mongo_server: ready at' in node.log(), 60, what='mongo_server ready')
+    assert (ros_home / 'yolo_store' / 'kitchen' / 'wiredtiger').is_dir()
+    client = pymongo.MongoClient(uri, serverSelectionTimeoutMS=20000)
+    client.message_store.probe.insert_one({'k': 1})
+
+    servers = wait_for(lambda: _children(node.proc.pid), 10, what='the server process')
+    os.kill(servers[0], 9)
+    wait_for(lambda: _children(node.proc.pid) and _children(node.proc.pid) != servers, 30,
+             what='the server restarted by mongo_server')
+    wait_for(lambda: 'ready again at' in node.log(), 60, what='mongo_server ready again')
+    assert client.message_store.probe.find_one({'k': 1}) is not None
+    assert 'restarting it' in node.log()
+
+    client.close()
+    restarted = _children(node.proc.pid)[0]
+    node.stop()
+    wait_for(lambda: not os.path.exists('/proc/%d' % restarted) or
+             open('/proc/%d/stat' % restarted).read().split()[2] == 'Z', 20, what='the server stopped')
+    assert 'stopping the server (SIGTERM)' in node.log()

@@ -49,6 +49,7 @@ class DatabaseNode:
         self.pending = self.spool.replay()
         self.max_index = max([d.get('message_id', 0) for d in self.pending] + [0])
         self.outage_since = None
+        self.closed = False
         if self.pending:
             # Ids in the spool were assigned after everything on the server, so the
             # highest of them is the highest id even while the server is still away.
@@ -118,6 +119,8 @@ class DatabaseNode:
             rospy.logwarn('database: %s', text)
             return False, 0, text
         with self.lock:
+            if self.closed:
+                return False, 0, 'database node is shutting down'
             try:
                 if not self.pending:
                     try:
@@ -175,7 +178,7 @@ class DatabaseNode:
                 self.store.ping()  # probe without the lock, so stores go on spooling meanwhile
                 flushed = self._flush()
                 delay = self.retry_initial_s
-                if flushed is not None:
+                if not self.pending:
                     rospy.loginfo('database: server at %s is back after %.1f s; %d spooled arrays stored',
                                   self.uri, time.monotonic() - (self.outage_since or time.monotonic()), flushed)
                     self.outage_since = None
@@ -189,10 +192,12 @@ class DatabaseNode:
                 delay = min(delay * 2, self.retry_max_s)
 
     def _flush(self):
-        """Store pending arrays in order; the count when the spool is empty, else None."""
+        """Store pending arrays in order, then empty the spool; how many were stored."""
         count = 0
         while True:
             with self.lock:
+                if self.closed:
+                    return count
                 if not self.pending:
                     self.spool.truncate()
                     return count
@@ -212,7 +217,9 @@ class DatabaseNode:
                 count += 1
 
     def close(self):
-        self.spool.close()
+        with self.lock:
+            self.closed = True
+            self.spool.close()
         self.store.close()
 
 

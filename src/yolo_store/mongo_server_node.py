@@ -9,7 +9,7 @@ import rospy
 from pymongo.uri_parser import parse_uri
 
 from yolo_store.database_node import default_data_dir
-from yolo_store.server import LocalServer
+from yolo_store.server import LocalServer, wait_ready
 
 LOCAL_HOSTS = ('127.0.0.1', 'localhost', '::1', '0.0.0.0')
 
@@ -27,15 +27,30 @@ class MongoServerNode:
                              '(use start_server:=false for a remote server)' % (uri, host))
         self.server = LocalServer(data_dir=data_dir, host='127.0.0.1' if host == 'localhost' else host,
                                   port=port, engine=engine)
+        self.stopping = False
+        self.foreign = False
+        try:
+            wait_ready(self.server.uri, timeout=0.5)
+            # Typically left over from a launch that was killed: the server runs in its
+            # own process group so that a terminal Ctrl-C reaches it only through stop().
+            self.foreign = True
+            rospy.logwarn('mongo_server: a server already answers at %s; using it and not starting one '
+                          '(it is not necessarily serving %s)', self.server.uri, self.server.data_dir)
+            return
+        except TimeoutError:
+            pass
         rospy.loginfo('mongo_server: starting the server for environment "%s" (data %s) on %s:%d',
                       environment, self.server.data_dir, self.server.host, port)
         self.server.start(timeout=60.0)
         rospy.loginfo('mongo_server: ready at %s (log %s)', self.server.uri, self.server.log_path)
 
     def spin(self):
+        if self.foreign:
+            rospy.spin()
+            return
         rate = rospy.Rate(1.0 / self.check_period_s)
         while not rospy.is_shutdown():
-            if not self.server.running():
+            if not self.stopping and not self.server.running():
                 rospy.logerr('mongo_server: the server exited with code %s (see %s); restarting it',
                              self.server.proc.returncode, self.server.log_path)
                 try:
@@ -49,8 +64,10 @@ class MongoServerNode:
                 break
 
     def stop(self):
-        rospy.loginfo('mongo_server: stopping the server (SIGTERM)')
-        self.server.stop()
+        self.stopping = True
+        if self.server.running():
+            rospy.loginfo('mongo_server: stopping the server (SIGTERM)')
+            self.server.stop()
 
 
 def main():
