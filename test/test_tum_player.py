@@ -4,7 +4,6 @@ import os
 import threading
 
 import numpy as np
-import pytest
 
 from helpers import shared_data, wait_for
 from yolo_store import tum
