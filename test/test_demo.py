@@ -1,0 +1,70 @@
+"""The demo's pure parts, and tools/demo.sh run twice on a few frames (fresh, then from the
+persisted map)."""
+import os
+import subprocess
+
+import numpy as np
+import pytest
+
+from helpers import REPO, shared_data
+from yolo_store import tum
+from yolo_store.demo_report import compare_maps, floor_cloud, object_table
+from yolo_store.evaluation import MapEntry, load_entries
+from yolo_store.transforms import apply, pose_to_matrix
+
+
+def E(label, x, y, z, **extra):
+    return MapEntry(label, x, y, z, 0.1, 0.2, 0.3, extra=extra)
+
+
+def test_object_table_and_map_comparison():
+    a = [E('cup', 1, 2, 0.8, shape='cylinder', weight=3.0, times_seen=3), E('book', 0, 0, 0.75)]
+    text = object_table(a).splitlines()
+    assert text[0].split()[:2] == ['label', 'x']
+    assert text[1].split() == ['book', '0.00', '0.00', '0.75', '0.10x0.20x0.30', '0.0']
+    assert text[2].split() == ['cup', '1.00', '2.00', '0.80', '0.10x0.20x0.30', 'cylinder', '3.0', '3']
+    same, now, before, diff = compare_maps([E('cup', 1, 2, 0.8005), E('tv', 5, 5, 1)], a)
+    assert same == 1 and [e.label for e in now] == ['tv'] and [e.label for e in before] == ['book']
+    assert diff == pytest.approx(0.0005)
+
+
+def test_floor_cloud_is_the_depth_in_the_map_frame():
+    data = shared_data('tum_fr1_desk')
+    points, colors = floor_cloud(data, every=1, stride=8, max_frames=1)
+    f = tum.read_frames(data)[0]
+    depth = tum.load_depth(f.depth_path)
+    v, u = np.argwhere(np.isfinite(depth[::8, ::8]))[100] * 8      # a pixel of the subsampled grid
+    z = depth[v, u]
+    cam = [(u - 319.5) * z / 525.0, (v - 239.5) * z / 525.0, z]
+    expected = apply(pose_to_matrix(*tum.Trajectory.load(os.path.join(data, 'groundtruth.txt')).pose_at(f.stamp)),
+                     np.array([cam]))[0]
+    assert np.min(np.linalg.norm(points - expected, axis=1)) < 1e-5
+    assert points.shape[0] == colors.shape[0] == np.isfinite(depth[::8, ::8]).sum()
+
+
+def _run_demo(out, frames):
+    env = dict(os.environ, DEMO_OUT=str(out), MAX_FRAMES=str(frames), DEMO_RVIZ='headless')
+    env.pop('DISPLAY', None)
+    r = subprocess.run(['bash', os.path.join(REPO, 'tools', 'demo.sh'), shared_data('tum_fr1_desk')],
+                       env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return r.stdout
+
+
+def test_demo_twice_fresh_then_persisted(tmp_path):
+    import matplotlib.image
+    out = tmp_path / 'demo_out'
+    first = _run_demo(out, 15)
+    assert '[demo] fresh map (first run)' in first
+    assert 'sequence done: 15 frames through the mapping node' in first
+    objects = load_entries(str(out / 'objects.csv'))
+    assert objects and all(e.label in first for e in objects)
+    assert 'detector' in first and '2D->3D' in first          # the timing table
+    for name in ('map_topdown.png', 'timing.png', 'rviz.png'):
+        img = matplotlib.image.imread(str(out / name))
+        colours = np.unique((img[:, :, :3] * 255).astype(int).reshape(-1, 3), axis=0)
+        assert img.shape[0] > 400 and len(colours) > 100, name     # a picture, not a blank canvas
+    second = _run_demo(out, 15)
+    assert '[demo] starting from the map persisted by the previous run' in second
+    assert 'restored %d objects' % len(objects) in second
+    assert 'same objects as at the end of the previous run: all %d match' % len(objects) in second
