@@ -159,6 +159,15 @@ class DatabaseNode:
         for p in self.pending:
             if p['message_id'] == wanted and store_lib.message_part(p) == part:
                 return wanted
+        if wanted <= self.max_index:
+            # Possibly a retry of an array already flushed to the server (only retries
+            # and stale ids ask for an id at or below the highest one).
+            try:
+                stored = self.store.find_by_id(wanted)
+            except store_lib.CONNECTION_ERRORS:
+                return None
+            if stored is not None and store_lib.message_part(stored) == part:
+                return wanted
         return None
 
     def _begin_outage(self, error):
