@@ -11,7 +11,9 @@ node saves it.  Then:
     Goal <= 2 ms and flat in N (the thesis re-read the whole collection every cycle).
 ``map_save_ms_median_<N>``       writing the changed objects and the state (journaled).
 ``restart_s_<N>``                start of the object_map_node process to the first
-    MarkerArray holding every object (restored from ``objects``, no history re-read).
+    MarkerArray showing the whole map (restored from ``objects``, no history re-read).
+``rebuild_s_<N>``                the same with ``rebuild:=true``: the whole history read
+    and fused again, as a map without persistence has to.
 """
 import os
 import signal
@@ -28,6 +30,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'
 from tum_detections import tum_pom_arrays  # noqa: E402
 from yolo_store.fusion import FusedMap, FusionConfig, boxes_from_array  # noqa: E402
 from yolo_store.map_store import MapStore  # noqa: E402
+from yolo_store.markers import label_text  # noqa: E402
 from yolo_store.server import LocalServer, free_port  # noqa: E402
 from yolo_store.store import MessageStore, to_document  # noqa: E402
 
@@ -77,23 +80,27 @@ def fused_map_of(arrays, n, config):
     return fused
 
 
-def measure_restart(uri, n_objects, topic):
+def measure_start(uri, expected, topic, rebuild=False):
+    """Seconds from starting the node process to a MarkerArray showing ``expected``
+    ((ns, id) -> label text of every object)."""
     import rospy
     from visualization_msgs.msg import Marker, MarkerArray
     done = {}
 
     def on_markers(msg):
-        if 'at' not in done and sum(m.action == Marker.ADD for m in msg.markers) == 2 * n_objects:
+        if 'at' not in done and {(m.ns, m.id): m.text for m in msg.markers
+                                 if m.action == Marker.ADD and m.ns == 'labels'} == expected:
             done['at'] = time.monotonic()
 
     sub = rospy.Subscriber(topic, MarkerArray, on_markers, queue_size=5)
     t0 = time.monotonic()
     proc = subprocess.Popen([node_executable(), '__name:=bench_object_map', '_mongodb_uri:=' + uri,
+                             '_rebuild:=%s' % ('true' if rebuild else 'false'),
                              '/yolo_store/markers:=' + topic], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         while 'at' not in done:
-            if time.monotonic() - t0 > 120 or proc.poll() is not None:
+            if time.monotonic() - t0 > 300 or proc.poll() is not None:
                 return float('nan')
             time.sleep(0.005)
         return done['at'] - t0
@@ -138,8 +145,12 @@ def main():
                     save_ms.append((t2 - t1) * 1e3)
                 print('fusion_update_ms_median_%d: %.2f' % (n, np.median(update_ms)))
                 print('map_save_ms_median_%d: %.2f' % (n, np.median(save_ms)))
-                restart = measure_restart(server.uri, len(fused), '/bench_fusion/markers_%d' % n)
-                print('restart_s_%d: %.2f' % (n, restart))
+                expected = {('labels', o.id): label_text(o) for o in fused.objects()}
+                topic = '/bench_fusion/markers_%d' % n
+                print('restart_s_%d: %.2f' % (n, measure_start(server.uri, expected, topic)))
+                sys.stdout.flush()
+                # The thesis's way for comparison: the whole history fused again.
+                print('rebuild_s_%d: %.2f' % (n, measure_start(server.uri, expected, topic, rebuild=True)))
                 print('objects_%d: %d' % (n, len(fused)))
                 sys.stdout.flush()
                 store.close()
