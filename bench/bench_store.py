@@ -18,8 +18,8 @@ from yolo_store.store import MessageStore, to_document
 
 SIZES = (1000, 10000, 100000)
 BOXES = 10
-STORES = 200
-READS = 50
+STORES = 500
+READS = 100
 FILL_BATCH = 1000
 
 

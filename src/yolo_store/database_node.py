@@ -10,14 +10,13 @@ import os
 import threading
 import time
 
+import pymongo.errors
 import rospy
 
 from yolo_store import store as store_lib
 from yolo_store.msg import pom_Array
 from yolo_store.spool import Spool
 from yolo_store.srv import GetMaxIndex, GetMaxIndexResponse, StorePomArray, StorePomArrayResponse
-
-import pymongo.errors
 
 
 def default_data_dir(environment):
@@ -78,7 +77,7 @@ class DatabaseNode:
                 if warned:
                     rospy.loginfo('database: server at %s answers now', self.uri)
                 return
-            except store_lib.CONNECTION_ERRORS as e:
+            except pymongo.errors.PyMongoError as e:
                 if not warned:
                     rospy.logwarn('database: waiting for the server at %s (%s); services start when it answers',
                                   self.uri, _short(e))
@@ -127,7 +126,9 @@ class DatabaseNode:
                         message_id = self.store.insert(doc)
                         self.max_index = max(self.max_index, message_id)
                         return True, message_id, 'stored'
-                    except store_lib.CONNECTION_ERRORS as e:
+                    except pymongo.errors.PyMongoError as e:
+                        # Unreachable, shutting down, or any other refusal of a valid
+                        # document: keep it in the spool rather than lose it.
                         self._begin_outage(e)
                 return self._spool(doc)
             except Exception as e:  # keep serving whatever the server or disk says
@@ -173,11 +174,12 @@ class DatabaseNode:
     def _begin_outage(self, error):
         if self.outage_since is None:
             self.outage_since = time.monotonic()
-            rospy.logwarn('database: server at %s unreachable (%s); keeping arrays in order in %s and '
-                          'retrying with back-off', self.uri, _short(error), self.spool.path)
+            rospy.logwarn('database: server at %s unreachable or refusing writes (%s); keeping arrays in '
+                          'order in %s and retrying with back-off', self.uri, _short(error), self.spool.path)
 
     def _flush_loop(self):
         delay = self.retry_initial_s
+        last_error = None
         while not rospy.is_shutdown():
             if not self.pending:
                 self.wake.wait(0.5)
@@ -187,6 +189,7 @@ class DatabaseNode:
                 self.store.ping()  # probe without the lock, so stores go on spooling meanwhile
                 flushed = self._flush()
                 delay = self.retry_initial_s
+                last_error = None
                 if not self.pending:
                     rospy.loginfo('database: server at %s is back after %.1f s; %d spooled arrays stored',
                                   self.uri, time.monotonic() - (self.outage_since or time.monotonic()), flushed)
@@ -196,7 +199,9 @@ class DatabaseNode:
                 time.sleep(delay)
                 delay = min(delay * 2, self.retry_max_s)
             except Exception as e:
-                rospy.logerr('database: flushing the spool failed: %s (retrying)', e)
+                if str(e) != last_error:  # once per distinct error, not per retry
+                    rospy.logerr('database: storing spooled arrays failed: %s (retrying with back-off)', e)
+                    last_error = str(e)
                 time.sleep(delay)
                 delay = min(delay * 2, self.retry_max_s)
 
