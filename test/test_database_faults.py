@@ -101,11 +101,16 @@ def when(producer, count, action):
 def test_server_killed_while_streaming_loses_nothing(start_node, rospy_node, mongo_server, tmp_path):
     node = start_database(start_node, rospy_node, mongo_server, tmp_path, '/test_dbf_1')
     producer = Producer(rospy_node, '/test_dbf_1', 'server_kill')
-    killer = when(producer, 300, mongo_server.kill)
-    reviver = when(producer, 600, mongo_server.start)
+    def outage():
+        mongo_server.kill()
+        while len(producer.acked) < 600:  # 300 arrays acknowledged from the spool only
+            time.sleep(0.005)
+        mongo_server.start()
+
+    chaos = when(producer, 300, outage)
     producer.run(1000)
-    killer.join(60)
-    reviver.join(60)
+    chaos.join(60)
+    assert mongo_server.running()
     assert sorted(producer.acked.values()) == list(range(1, 1001))
     db = MessageStore(mongo_server.uri)
     wait_for(lambda: db.max_index() == 1000 and not (tmp_path / 'spool' / 'db.spool').stat().st_size,
