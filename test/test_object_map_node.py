@@ -186,3 +186,21 @@ def test_bad_input_unusable_stored_map_and_a_late_database(start_node, mongo_ser
     assert_same_objects(get_objects('/t_map2/get_objects'), full_refusion(mongo_server.uri, FusionConfig()))
     state, docs = MapStore(mongo_server.uri).load()
     assert state['last_message_id'] == top and len(docs) == state['object_count']
+
+
+def test_a_replaced_history_is_not_hidden_by_the_stored_map(start_node, mongo_server, real_arrays):
+    """The history dropped and stored anew (ids start at 1 again): the map follows it."""
+    store = MessageStore(mongo_server.uri)
+    store_arrays(store, real_arrays[:80])
+    old = full_refusion(mongo_server.uri)
+    MapStore(mongo_server.uri).replace_all(old.state_document(), old.object_documents())
+    store.collection.drop()
+    store.counters.drop()
+    store = MessageStore(mongo_server.uri)
+    top = store_arrays(store, real_arrays[200:230])[-1]
+    params = dict(mongodb_uri=mongo_server.uri, poll_rate=5.0)
+    remaps = {'/yolo_store/markers': '/t_map3/markers', '/yolo_store/pom_array': '/t_map3/pom_array'}
+    node = start_node('object_map_node', name='t_map3', params=params, remaps=remaps)
+    wait_for(lambda: 'fused 30 arrays through message_id %d' % top in node.log(), 30, what='the new history fused')
+    assert 'fused through message_id 80, the history ends at 30' in node.log()
+    assert_same_objects(get_objects('/t_map3/get_objects'), full_refusion(mongo_server.uri))

@@ -161,6 +161,7 @@ class ObjectMapNode:
         while not rospy.is_shutdown():
             try:
                 state, docs = self.map_store.load()
+                history_top = self.history.max_index()
                 break
             except DB_ERRORS as e:
                 rospy.logwarn_throttle(10, 'object_map: database %s not reachable (%s); retrying' % (self.uri, short_error(e)))
@@ -174,6 +175,10 @@ class ObjectMapNode:
             return
         try:
             fused = FusedMap.from_documents(self.config, state, docs)
+            if fused.last_message_id > history_top:
+                # Ids are assigned afresh after the history was dropped or replaced.
+                raise ValueError('it was fused through message_id %d, the history ends at %d'
+                                 % (fused.last_message_id, history_top))
         except (ValueError, KeyError, TypeError) as e:
             rospy.logwarn('object_map: stored map not usable (%s); rebuilding it from the message history', e)
             self._rewrite = True
