@@ -1,5 +1,6 @@
 """The database node over a real ROS master and a real MongoDB-protocol server:
 store → max index → read back, the topic, requested ids, and test/database.test."""
+import datetime
 import os
 import subprocess
 
@@ -46,6 +47,7 @@ def test_store_max_index_and_read_back_field_by_field(start_node, rospy_node, mo
     node, store, get_max = start_database(start_node, rospy_node, mongo_server, tmp_path, '/test_db_1',
                                           {'name': 'kitchen_run'})
     assert get_max().max_index == 0
+    started = datetime.datetime.now(datetime.timezone.utc).replace(tzinfo=None)
     sent = [make_array('cup', seed=1), make_array('book', n=1, seed=2), make_array('empty', n=0, seed=3)]
     replies = [store(a) for a in sent]
     assert [r.success for r in replies] == [True] * 3, [r.message for r in replies]
@@ -66,9 +68,17 @@ def test_store_max_index_and_read_back_field_by_field(start_node, rospy_node, mo
                 assert getattr(got, field) == getattr(want, field), field
             assert got.label.name == want.label.name and got.label.confidence == want.label.confidence
             assert got.header.stamp == want.header.stamp and got.header.frame_id == want.header.frame_id
+        # mongodb_store's layout: the message's slots at the top level, plus _id and _meta.
+        assert set(doc) == set(pom_Array.__slots__) | {'_id', '_meta'}
         meta = doc['_meta']
         assert meta['stored_type'] == 'yolo_store/pom_Array'
         assert meta['stored_class'] == 'yolo_store.msg._pom_Array.pom_Array'
+        # mongodb_store derives the class from the type as package.msg._Type.Type.
+        package, type_name = meta['stored_type'].split('/')
+        assert meta['stored_class'] == '%s.msg._%s.%s' % (package, type_name, type_name)
+        assert abs((meta['inserted_at'] - started).total_seconds()) < 60  # naive UTC datetime
+        published = datetime.datetime(1970, 1, 1) + datetime.timedelta(seconds=a.header.stamp.to_sec())
+        assert abs((meta['published_at'] - published).total_seconds()) < 1e-3  # BSON dates are in ms
         assert meta['inserted_by'] == rospy_node.get_name()
         assert meta['name'] == 'kitchen_run'
         assert meta['timestamp'] == a.header.stamp.to_nsec()
