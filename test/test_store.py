@@ -243,3 +243,16 @@ def test_document_ids_are_object_ids(store):
     doc = to_document(make_array(1))
     assert isinstance(doc['_id'], bson.ObjectId)
     assert store_lib.message_part(doc).keys() == {'header', 'message_id', 'msgs'}
+
+
+def test_a_collection_with_duplicate_ids_is_used_with_a_warning(server, caplog):
+    name = 't_%s' % uuid.uuid4().hex[:10]
+    raw = pymongo.MongoClient(server.uri)['message_store'][name]
+    raw.insert_many([to_document(make_array(1, seed=i), message_id=3) for i in (1, 2)])
+    s = MessageStore(server.uri, collection=name)
+    with caplog.at_level(logging.WARNING, logger='yolo_store.store'):
+        assert s.max_index() == 3
+    assert 'could not create index message_id_unique' in caplog.text
+    assert s.insert(make_array(1, seed=4)) == 4
+    assert [d['message_id'] for d in s.iter_all()] == [3, 3, 4]
+    s.close()

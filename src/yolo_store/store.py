@@ -243,9 +243,19 @@ class MessageStore:
         """Create the indexes and the counter document once (idempotent, race-safe)."""
         if self._ready:
             return
-        self.collection.create_index([('message_id', pymongo.ASCENDING)], name=MESSAGE_ID_INDEX,
-                                     unique=True, sparse=True)
-        self.collection.create_index([('_meta.inserted_at', pymongo.ASCENDING)], name=INSERTED_AT_INDEX)
+        for keys, options in (([('message_id', pymongo.ASCENDING)],
+                               {'name': MESSAGE_ID_INDEX, 'unique': True, 'sparse': True}),
+                              ([('_meta.inserted_at', pymongo.ASCENDING)], {'name': INSERTED_AT_INDEX})):
+            try:
+                self.collection.create_index(keys, **options)
+            except pymongo.errors.OperationFailure as e:
+                if isinstance(e, CONNECTION_ERRORS):
+                    raise
+                # A collection written by others (duplicate ids, an index of the same
+                # name with other options): keep working; new ids still come from the counter.
+                self.log.warning('could not create index %s on %s: %s; ids assigned from now on stay '
+                                 'unique through the counter only', options['name'],
+                                 self.collection.full_name, str(e)[:300])
         if self.counters.find_one({'_id': self.counter_id}) is None:
             # A collection written without a counter (e.g. restored from a dump): find its
             # highest id once.  Afterwards the counter is kept current on every insert.
