@@ -204,3 +204,18 @@ def test_a_replaced_history_is_not_hidden_by_the_stored_map(start_node, mongo_se
     wait_for(lambda: 'fused 30 arrays through message_id %d' % top in node.log(), 30, what='the new history fused')
     assert 'fused through message_id 80, the history ends at 30' in node.log()
     assert_same_objects(get_objects('/t_map3/get_objects'), full_refusion(mongo_server.uri))
+    # The same while the node runs: its markers of the old map are deleted.
+    listener = MarkerListener('/t_map3/markers')
+    wait_for(lambda: listener.latest(), 10, what='markers')
+    old_ids = {m.id for m in listener.latest().markers if m.action == Marker.ADD}
+    store.collection.drop()
+    store.counters.drop()
+    store = MessageStore(mongo_server.uri)
+    top = store_arrays(store, real_arrays[100:110])[-1]
+    wait_for(lambda: 'fused 10 arrays through message_id %d' % top in node.log(), 30, what='the second history')
+    assert re.search(r'the history ends at message_id \d+, the map was fused through 30', node.log())
+    assert_same_objects(get_objects('/t_map3/get_objects'), full_refusion(mongo_server.uri))
+    deleted = wait_for(lambda: {m.id for a in listener.arrays for m in a.markers if m.action == Marker.DELETE},
+                       10, what='DELETE markers')
+    assert deleted and deleted <= old_ids
+    listener.close()

@@ -203,6 +203,19 @@ class ObjectMapNode:
     def update_once(self):
         """Fuse what is new, save, publish; returns the number of arrays fused."""
         arrays = self.read_new_arrays()
+        if not arrays and self.fused.last_message_id > 0:
+            top = self.history.max_index()
+            if top < self.fused.last_message_id:
+                rospy.logwarn('object_map: the history ends at message_id %d, the map was fused through %d '
+                              '(history dropped or replaced); rebuilding the map from it',
+                              top, self.fused.last_message_id)
+                with self.lock:
+                    self.tracker.forget([o.id for o in self.fused.objects()])
+                    self.fused = FusedMap(self.config)
+                    self._pending = UpdateResult()
+                    self._rewrite = self.persist
+                self.publish_markers()
+                return self.max_arrays_per_update   # read the new history at once
         if not arrays:
             if self._pending.changed or self._pending.removed or self._rewrite or self._marked_removed:
                 self._commit(UpdateResult())
