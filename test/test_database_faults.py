@@ -131,13 +131,13 @@ def test_node_killed_while_streaming_loses_nothing(start_node, rospy_node, mongo
         node.kill9()
         node.start()
 
-    crasher = when(producer, 150, crash_and_restart)
-    producer.run(400)
+    crasher = when(producer, 400, crash_and_restart)
+    producer.run(1000)
     crasher.join(60)
     assert producer.retries >= 1  # the node really was away mid-stream
     db = MessageStore(mongo_server.uri)
-    assert len(check_exactly_once(db, [producer])) == 400
-    assert db.max_index() == 400
+    assert len(check_exactly_once(db, [producer])) == 1000
+    assert db.max_index() == 1000
     db.close()
 
 
