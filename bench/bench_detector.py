@@ -4,7 +4,8 @@
 Prints ``name: value`` lines: ``detector_ms_median_<W>x<H>_t<threads>`` for the whole
 ``Detector.detect`` (letterbox, onnxruntime, decoding, NMS) at 320x320, 416x320 and
 416x416 with 1 and 2 threads, the letterbox share and the single-thread CPU time per
-frame at 416x320 (less sensitive to other load than wall time), and
+frame and the 10th percentile at 416x320 (less sensitive to other load than the
+median wall time), and
 ``darknet_c_ms_median_416x416``: Debian's original darknet (libdarknet.so, same cfg and
 weights, same frames) for the ratio. Goal: <= 25 ms at 416x320 with 2 threads.
 """
@@ -23,7 +24,7 @@ from yolo_store.detector import Detector, models_dir  # noqa: E402
 from yolo_store.tum import load_rgb, read_frames  # noqa: E402
 
 FRAMES = os.path.join(REPO, '..', 'shared', 'data', 'tum_fr1_desk')
-N_FRAMES = 40
+N_FRAMES = 60
 N_DARKNET = 6
 
 
@@ -72,6 +73,9 @@ def main():
                 times[key].append(time.perf_counter() - t)
     for (w, h, t), values in times.items():
         print('detector_ms_median_%dx%d_t%d: %.1f' % (w, h, t, 1000.0 * float(np.median(values))), flush=True)
+    # the fastest tenth: what a frame takes when the other processes leave the CPU alone
+    print('detector_ms_p10_416x320_t2: %.1f' % (1000.0 * float(np.percentile(times[(416, 320, 2)], 10))),
+          flush=True)
 
     detector = Detector(input_size=(416, 320), threads=2)
     print('detector_preprocess_ms_median_416x320: %.2f' % median_ms(detector.letterbox, images), flush=True)
