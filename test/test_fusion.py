@@ -64,6 +64,10 @@ def test_bad_config_values_are_named():
         FusionConfig(shape_scale={'pyramid': 1})
     with pytest.raises(FusionConfigError, match='both as sphere and cylinder: cup'):
         FusionConfig(sphere_classes=['cup'])
+    with pytest.raises(FusionConfigError, match='confusable_classes must be a list of lists'):
+        FusionConfig(confusable_classes=['apple', 'orange'])
+    with pytest.raises(FusionConfigError, match='shape_scale must be a mapping'):
+        FusionConfig(shape_scale=0.9)
     with pytest.raises(FusionConfigError, match='unknown fusion parameter.*threshold'):
         FusionConfig.from_dict({'threshold': 0.3})
 

@@ -60,12 +60,14 @@ class FusionConfig:
             if isinstance(value, str) or not all(isinstance(c, str) for c in value):
                 raise FusionConfigError('%s must be a list of class names, got %r' % (name, value))
             setattr(self, name, tuple(canonical_label(c) for c in value))
-        try:
-            self.confusable_classes = tuple(tuple(canonical_label(c) for c in g if isinstance(c, str))
-                                            for g in self.confusable_classes if not isinstance(g, str))
-        except TypeError:
+        groups = self.confusable_classes
+        if isinstance(groups, str) or not all(
+                isinstance(g, (list, tuple)) and all(isinstance(c, str) for c in g) for g in groups):
             raise FusionConfigError('confusable_classes must be a list of lists of class names, got %r'
-                                    % (self.confusable_classes,))
+                                    % (groups,))
+        self.confusable_classes = tuple(tuple(canonical_label(c) for c in g) for g in groups)
+        if not isinstance(self.shape_scale, dict):
+            raise FusionConfigError('shape_scale must be a mapping shape -> factor, got %r' % (self.shape_scale,))
         self.shape_scale = dict(self.shape_scale)
         for name in ('confidence_threshold', 'weight_increment', 'match_radius_factor'):
             value = getattr(self, name)
