@@ -16,7 +16,12 @@ sphere_classes: [apple, orange, sports ball]
 cylinder_classes: [cup, bottle, vase]   # every other class is a cube
 shape_scale: {cube: 1.0, sphere: 0.9, cylinder: 0.9}   # marker extent = fused size * factor
 weight_increment: 1.0              # weight of one detection
-match_radius_factor: 0.5           # a box replaces objects closer than this times its largest extent
+association: overlap               # overlap: centres within match_radius_factor x the larger length, or boxes
+                                   # overlapping by min_overlap; chain merges. thesis: the thesis's rule
+match_radius_factor: 0.5           # thesis: a box replaces objects closer than this times its largest extent
+min_overlap: 0.3                   # overlap: intersection volume / smaller box volume that makes one object
+min_times_seen: 3                  # objects seen fewer times are kept but not shown or answered with
+include_unconfirmed: false         # true: get_objects and query_objects also return the unconfirmed objects
 merge_across_classes: false        # true: a box merges into objects of any class
 confusable_classes:                # classes a box may merge across (the thesis's orange seen as apple)
   - [apple, orange]

@@ -22,6 +22,10 @@ def pom(message_id, boxes, stamp=(0, 0)):
     return NS(header=header, message_id=message_id, msgs=msgs)
 
 
+# The thesis's replacement rule, kept as association "thesis".
+THESIS = FusionConfig(association='thesis')
+
+
 def only(fused):
     objs = fused.objects()
     assert len(objs) == 1, objs
@@ -75,7 +79,7 @@ def test_bad_config_values_are_named():
 # ---- replacement and weighted averaging ---------------------------------------------------
 
 def test_equal_weights_give_the_mean_and_weights_add():
-    fused = FusedMap()
+    fused = FusedMap(THESIS)
     fused.update_boxes(1, [box(1.0, 2.0, 0.5, size=(0.2, 0.1, 0.3))])
     # 0.08 m away < half the new box's length (0.1 m): replaces it.
     fused.update_boxes(2, [box(1.08, 2.0, 0.5, size=(0.2, 0.2, 0.1))])
@@ -87,7 +91,7 @@ def test_equal_weights_give_the_mean_and_weights_add():
 
 
 def test_position_moves_towards_the_box_by_the_weights():
-    fused = FusedMap()
+    fused = FusedMap(THESIS)
     for mid in (1, 2, 3):     # three identical boxes: weight 3 at x = 0
         fused.update_boxes(mid, [box(0.0, 0.0, 0.0, l=0.4)])
     fused.update_boxes(4, [box(0.1, 0.0, 0.0, l=0.8)])
@@ -99,7 +103,7 @@ def test_position_moves_towards_the_box_by_the_weights():
 
 
 def test_weight_increment_parameter():
-    fused = FusedMap(FusionConfig(weight_increment=2.0))
+    fused = FusedMap(FusionConfig(association='thesis', weight_increment=2.0))
     fused.update_boxes(1, [box(0.0, 0, 0)])
     fused.update_boxes(2, [box(0.06, 0, 0)])
     fused.update_boxes(3, [box(0.06, 0, 0)])
@@ -110,7 +114,7 @@ def test_weight_increment_parameter():
 
 
 def test_only_objects_closer_than_half_the_new_box_length_are_replaced():
-    fused = FusedMap()
+    fused = FusedMap(THESIS)
     fused.update_boxes(1, [box(0, 0, 0, l=0.1)])
     # Largest extent 0.3 -> radius 0.15: 0.149 replaces, 0.151 is a new object.
     fused.update_boxes(2, [box(0.149, 0, 0, size=(0.1, 0.3, 0.1))])
@@ -118,14 +122,14 @@ def test_only_objects_closer_than_half_the_new_box_length_are_replaced():
     fused.update_boxes(3, [box(0.0745 + 0.151, 0, 0, size=(0.1, 0.3, 0.1))])
     assert len(fused) == 2
     # The radius is the NEW box's: a small box next to a big object starts a new object.
-    fused = FusedMap()
+    fused = FusedMap(THESIS)
     fused.update_boxes(1, [box(0, 0, 0, l=1.0)])
     fused.update_boxes(2, [box(0.2, 0, 0, l=0.2)])
     assert len(fused) == 2
 
 
 def test_a_box_replaces_every_object_in_reach_and_they_become_one():
-    fused = FusedMap()
+    fused = FusedMap(THESIS)
     fused.update_boxes(1, [box(0.0, 0, 0, l=0.1), box(0.4, 0, 0, l=0.1), box(2.0, 0, 0, l=0.1)])
     fused.update_boxes(2, [box(0.4, 0, 0, l=0.1)])            # object 2 gets weight 2
     r = fused.update_boxes(3, [box(0.2, 0, 0, l=0.6)])         # reaches objects 1 and 2
@@ -138,6 +142,145 @@ def test_a_box_replaces_every_object_in_reach_and_they_become_one():
     assert objs[0].size[0] == pytest.approx(0.225, abs=1e-12)
     assert objs[0].times_seen == 4
     assert objs[1].position == (2.0, 0, 0)
+
+
+# ---- association "overlap" (the default) ---------------------------------------------------
+
+def test_overlap_a_box_inside_a_big_object_matches_though_its_centre_is_far():
+    # A flat 0.6 x 0.6 object; a 0.1 m box inside it near a corner: the centres are
+    # 0.354 m apart (> 0.3 = half the object's length), but the box lies wholly inside.
+    cfg = FusionConfig()
+    assert (cfg.association, cfg.min_overlap, cfg.min_times_seen) == ('overlap', 0.3, 3)
+    fused = FusedMap()
+    fused.update_boxes(1, [box(0, 0, 0, size=(0.6, 0.6, 0.1))])
+    fused.update_boxes(2, [box(0.25, 0.25, 0, l=0.1)])
+    o = only(fused)
+    # (0 + 0.25) / 2 = 0.125; sizes (0.6 + 0.1) / 2 = 0.35, (0.1 + 0.1) / 2 = 0.1
+    assert o.position == pytest.approx((0.125, 0.125, 0), abs=1e-12)
+    assert o.size == pytest.approx((0.35, 0.35, 0.1), abs=1e-12)
+    # The thesis rule: radius 0.05 (half the new box) -> a second object.
+    fused = FusedMap(THESIS)
+    fused.update_boxes(1, [box(0, 0, 0, size=(0.6, 0.6, 0.1))])
+    fused.update_boxes(2, [box(0.25, 0.25, 0, l=0.1)])
+    assert len(fused) == 2
+
+
+def test_overlap_radius_is_half_the_larger_length():
+    # The thesis's counter-example: a small box next to a big object's centre now joins it.
+    fused = FusedMap()
+    fused.update_boxes(1, [box(0, 0, 0, l=1.0)])
+    fused.update_boxes(2, [box(0.2, 0, 0, l=0.2)])
+    o = only(fused)
+    assert o.position == pytest.approx((0.1, 0, 0), abs=1e-12)
+    assert o.size == pytest.approx((0.6, 0.6, 0.6), abs=1e-12)
+
+
+def test_overlap_ratio_against_min_overlap():
+    # Two 0.4 m cubes, centres 0.26 m apart (> 0.2 = half a length): they share 0.14 m
+    # of x, so the intersection is 0.14 * 0.4 * 0.4 = 0.0224 m3 of 0.064: 0.35 >= 0.3.
+    fused = FusedMap()
+    fused.update_boxes(1, [box(0, 0, 0, l=0.4)])
+    fused.update_boxes(2, [box(0.26, 0, 0, l=0.4)])
+    assert only(fused).position == pytest.approx((0.13, 0, 0), abs=1e-12)
+    # 0.3 m apart: 0.1 * 0.4 * 0.4 / 0.064 = 0.25 < 0.3 -> two objects; with 0.24 -> one.
+    for min_overlap, n in ((0.3, 2), (0.24, 1)):
+        fused = FusedMap(FusionConfig(min_overlap=min_overlap))
+        fused.update_boxes(1, [box(0, 0, 0, l=0.4)])
+        fused.update_boxes(2, [box(0.3, 0, 0, l=0.4)])
+        assert len(fused) == n, min_overlap
+    # Classes still decide: an overlapping bottle is not the cup.
+    fused = FusedMap()
+    fused.update_boxes(1, [box(0, 0, 0, l=0.4)])
+    fused.update_boxes(2, [box(0.1, 0, 0, l=0.4, label='bottle')])
+    assert len(fused) == 2
+
+
+def monitors(times):
+    """Two 0.4 x 0.2 x 0.4 objects 0.6 m apart (apart: no overlap, 0.6 > 0.2), each seen ``times``."""
+    fused = FusedMap()
+    for mid in range(1, times + 1):
+        fused.update_boxes(mid, [box(0, 0, 0, size=(0.4, 0.2, 0.4), label='tvmonitor'),
+                                 box(0.6, 0, 0, size=(0.4, 0.2, 0.4), label='tvmonitor')])
+    return fused
+
+
+def test_a_box_spanning_two_confirmed_objects_joins_one():
+    fused = monitors(3)
+    # 1.0 m wide between them: both lie (almost) inside it, their centres are 0.29 and
+    # 0.31 m away (< 0.5 m): it matches both. Overlap: object 1 wholly inside (1.0),
+    # object 2 up to 0.79 (0.975): it joins object 1 only.
+    r = fused.update_boxes(4, [box(0.29, 0, 0, size=(1.0, 0.2, 0.4), label='tvmonitor')])
+    a, b = fused.objects()
+    assert (r.changed, r.removed) == ({1}, set())
+    # x = (3 * 0 + 0.29) / 4, lx = (3 * 0.4 + 1.0) / 4
+    assert (a.weight, a.times_seen) == (4.0, 4)
+    assert a.position == pytest.approx((0.0725, 0, 0), abs=1e-12)
+    assert a.size == pytest.approx((0.55, 0.2, 0.4), abs=1e-12)
+    assert (b.id, b.weight, b.position) == (2, 3.0, pytest.approx((0.6, 0, 0), abs=1e-12))
+    # The thesis replaces both (radius 0.5): one object.
+    fused = FusedMap(THESIS)
+    for mid in range(1, 4):
+        fused.update_boxes(mid, [box(0, 0, 0, size=(0.4, 0.2, 0.4)), box(0.6, 0, 0, size=(0.4, 0.2, 0.4))])
+    fused.update_boxes(4, [box(0.29, 0, 0, size=(1.0, 0.2, 0.4))])
+    assert len(fused) == 1
+
+
+def test_a_box_spanning_tentative_objects_merges_them():
+    fused = monitors(1)            # seen once each: not confirmed, the box may merge both
+    fused.update_boxes(2, [box(0.3, 0, 0, size=(1.0, 0.2, 0.4), label='tvmonitor')])
+    o = only(fused)
+    # x = (0 + 0.6 + 0.3) / 3, lx = (0.4 + 0.4 + 1.0) / 3
+    assert (o.id, o.weight, o.times_seen) == (1, 3.0, 3)
+    assert o.position == pytest.approx((0.3, 0, 0), abs=1e-12)
+    assert o.size == pytest.approx((0.6, 0.2, 0.4), abs=1e-12)
+
+
+def test_chain_merge_when_a_grown_object_comes_to_overlap_its_neighbour():
+    fused = monitors(3)
+    wide = box(0.29, 0, 0, size=(1.0, 0.2, 0.4), label='tvmonitor')
+    # Each wide box joins object 1 (as above), which grows towards object 2 (0.4 .. 0.8):
+    # after k boxes x = 0.29 k / (3 + k), lx = (1.2 + k) / (3 + k), right edge x + lx / 2.
+    for mid, right_edge in ((4, 0.3475), (5, 0.436), (6, 0.495)):
+        r = fused.update_boxes(mid, [wide])
+        assert len(fused) == 2 and r.removed == set()
+        # overlap (right_edge - 0.4) * 0.2 * 0.4 / 0.032 < 0.3 (at most 0.2375) and the centres
+        # stay further apart than half of lx
+        o = fused.get(1)
+        assert o.position[0] + o.size[0] / 2 == pytest.approx(right_edge, abs=1e-12)
+    r = fused.update_boxes(7, [wide])
+    # k = 4: x = 1.16 / 7, lx = 5.2 / 7, right edge 0.537: overlap 0.137 * 0.2 * 0.4 / 0.032
+    # = 0.343 >= 0.3: objects 1 and 2 become one,
+    # x = (7 * 1.16 / 7 + 3 * 0.6) / 10 = 0.296, lx = (5.2 + 3 * 0.4) / 10 = 0.64
+    o = only(fused)
+    assert (r.changed, r.removed) == ({1}, {2})
+    assert (o.id, o.weight, o.times_seen, o.first_message_id, o.last_message_id) == (1, 10.0, 10, 1, 7)
+    assert o.position == pytest.approx((0.296, 0, 0), abs=1e-12)
+    assert o.size == pytest.approx((0.64, 0.2, 0.4), abs=1e-12)
+
+
+# ---- confirmation ----------------------------------------------------------------------------
+
+def test_objects_seen_fewer_than_min_times_seen_are_kept_but_not_confirmed():
+    fused = FusedMap()
+    for mid in (1, 2, 3):
+        fused.update_boxes(mid, [box(0, 0, 0)] + [box(1, 0, 0)] * (mid < 3) + [box(2, 0, 0)] * (mid == 1))
+    assert [(o.position[0], o.times_seen) for o in fused.objects()] == [(0, 3), (1, 2), (2, 1)]
+    assert [o.id for o in fused.confirmed_objects()] == [1]
+    assert [d['confirmed'] for d in fused.object_documents()] == [True, False, False]
+    assert fused.state_document()['min_times_seen'] == 3
+    # A restore gives the same confirmed objects; min_times_seen 1 shows everything.
+    restored = FusedMap.from_documents(FusionConfig(), fused.state_document(), fused.object_documents())
+    assert restored.confirmed_objects() == fused.confirmed_objects()
+    everything = FusedMap(FusionConfig(min_times_seen=1))
+    everything.update([pom(1, [box(0, 0, 0), box(1, 0, 0)])])
+    assert len(everything.confirmed_objects()) == 2
+    for bad in (0, 2.5, True, '3'):
+        with pytest.raises(FusionConfigError, match='min_times_seen must be a whole number >= 1'):
+            FusionConfig(min_times_seen=bad)
+    with pytest.raises(FusionConfigError, match='association must be one of thesis, overlap'):
+        FusionConfig(association='nearest')
+    with pytest.raises(FusionConfigError, match=r'min_overlap must be in \(0, 1\]'):
+        FusionConfig(min_overlap=0)
 
 
 # ---- labels ------------------------------------------------------------------------------
@@ -238,6 +381,17 @@ def test_incremental_updates_equal_a_full_refusion_exactly():
     assert incremental.state_document() == full.state_document()
 
 
+def test_thesis_incremental_updates_equal_a_full_refusion_exactly():
+    arrays = random_history(200, seed=5)
+    full = fuse_all(arrays, THESIS)
+    incremental = FusedMap(THESIS)
+    for i in range(0, len(arrays), 7):
+        incremental.update(arrays[i:i + 7])
+    assert incremental.objects() == full.objects()
+    # The two rules give different maps of the same history.
+    assert fuse_all(arrays).objects() != full.objects()
+
+
 def test_restored_map_continues_exactly_like_the_uninterrupted_one():
     arrays = random_history(200, seed=9)
     full = fuse_all(arrays)
@@ -259,8 +413,10 @@ def test_restore_refuses_interrupted_saves_and_other_parameters():
         FusedMap.from_documents(FusionConfig(), state, later)
     with pytest.raises(ValueError, match='interrupted save'):
         FusedMap.from_documents(FusionConfig(), state, docs[1:])
-    with pytest.raises(ValueError, match='other fusion parameters'):
-        FusedMap.from_documents(FusionConfig(confidence_threshold=0.5), state, docs)
+    for other in (FusionConfig(confidence_threshold=0.5), THESIS, FusionConfig(min_overlap=0.5),
+                  FusionConfig(min_times_seen=2)):
+        with pytest.raises(ValueError, match='other fusion parameters'):
+            FusedMap.from_documents(other, state, docs)
 
 
 def test_class_names_in_coco_spelling_are_the_detector_labels():

@@ -13,7 +13,7 @@ from tum_detections import tum_pom_arrays
 from yolo_store.fusion import FusionConfig, fuse_all
 from yolo_store.map_store import MapStore
 from yolo_store.msg import pom_Array
-from yolo_store.srv import GetObjects
+from yolo_store.srv import GetObjects, QueryObjects, QueryObjectsRequest
 from yolo_store.store import MessageStore
 
 SHAPE_OF_TYPE = {Marker.CUBE: 'cube', Marker.SPHERE: 'sphere', Marker.CYLINDER: 'cylinder'}
@@ -70,7 +70,8 @@ def get_objects(service):
 
 
 def assert_same_objects(msgs, fused):
-    objs = fused.objects()
+    """The service's objects are the confirmed objects of ``fused``, exactly."""
+    objs = fused.confirmed_objects()
     assert [m.id for m in msgs] == [o.id for o in objs]
     for m, o in zip(msgs, objs):
         assert m.label == o.label and m.weight == o.weight and m.times_seen == o.times_seen
@@ -104,8 +105,12 @@ def test_map_of_real_boxes_and_the_same_markers_after_kill9_of_node_and_server(
     stored_labels = {m.label.name for a in first for m in a.msgs if m.label.confidence >= 0.35}
     assert {o.label for o in objects} <= stored_labels - {'person'}
     assert {o.label for o in objects} >= {'keyboard', 'tvmonitor', 'laptop'}
-    assert sum(o.weight for o in objects) == sum(1 for a in first for m in a.msgs
-                                                 if m.label.confidence >= 0.35 and m.label.name != 'person')
+    # Every kept box is in the weights, the unconfirmed objects' too (they are kept, not served).
+    assert sum(o.weight for o in expected.objects()) == sum(1 for a in first for m in a.msgs
+                                                            if m.label.confidence >= 0.35 and m.label.name != 'person')
+    assert min(o.times_seen for o in objects) >= FusionConfig().min_times_seen
+    unconfirmed = [o.id for o in expected.objects() if o.times_seen < FusionConfig().min_times_seen]
+    assert unconfirmed and not set(unconfirmed) & {o.id for o in objects}
 
     # Markers: one shape and one label per object, ids = object ids, colours by shape.
     markers = wait_for(lambda: map_ready(listener, len(objects)), 10, what='the full MarkerArray')
@@ -119,10 +124,16 @@ def test_map_of_real_boxes_and_the_same_markers_after_kill9_of_node_and_server(
         assert text.pose.position.z > body.pose.position.z
         assert body.header.frame_id == 'map'
 
+    # Queries answer with the same confirmed objects only.
+    query = rospy.ServiceProxy('/t_map1/query_objects', QueryObjects)
+    r = query(QueryObjectsRequest(mode='radius', point=objects[0].position, radius=100.0))
+    assert r.success and sorted(o.id for o in r.objects) == [o.id for o in objects]
+
     # The objects collection holds the same map, and the last fused message_id.
     state, docs = MapStore(mongo_server.uri).load()
     assert state['last_message_id'] == ids[-1]
-    assert sorted(d['object_id'] for d in docs) == [o.id for o in objects]
+    assert sorted(d['object_id'] for d in docs) == [o.id for o in expected.objects()]
+    assert sorted(d['object_id'] for d in docs if not d['confirmed']) == unconfirmed
 
     # kill -9 both; the restarted node restores the map without re-reading the history.
     before = {k: marker_key(m) for k, m in by_key.items()}
@@ -132,7 +143,7 @@ def test_map_of_real_boxes_and_the_same_markers_after_kill9_of_node_and_server(
     n_log = len(node.log())
     del listener.arrays[:]
     node.start()
-    wait_for(lambda: 'restored %d objects fused through message_id %d' % (len(objects), ids[-1])
+    wait_for(lambda: 'restored %d objects fused through message_id %d' % (len(expected), ids[-1])
              in node.log()[n_log:], 30, what='the restored map')
     after = wait_for(lambda: map_ready(listener, len(objects)), 10, what='the restored MarkerArray')
     after = {k: marker_key(m) for k, m in shown(after).items()}

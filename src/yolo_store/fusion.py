@@ -12,6 +12,23 @@ The algorithm of the thesis's visualization node, made incremental:
 * an unmatched box becomes a new object with the weight increment (1);
 * the shape follows the class (spheres, cylinders, everything else a cube).
 
+That replacement rule is ``association: thesis``.  The default, ``association:
+overlap``, matches a box to an object of a compatible class when their centres are
+closer than half the larger of the two lengths, or when the boxes overlap
+(intersection volume / smaller volume >= ``min_overlap``): a big object seen in part
+(a monitor, a laptop, a table) gives boxes whose centres wander by more than half a
+box but which lie inside the object.  A box is one object: it joins its best match
+(largest overlap, then nearest centre) together with the other matches that are
+not confirmed yet or that match the best one themselves, so a box spanning two
+confirmed neighbours (two monitors side by side) does not fuse them.  After a merge
+the grown object is matched again against the others by the same rule, and merged
+with what it now matches (a chain merge), until nothing more matches.
+
+Objects seen fewer than ``min_times_seen`` times are kept (in memory and in the
+``objects`` collection) but are not *confirmed*: ``FusedMap.confirmed_objects`` is
+what the map shows and answers with, so one spurious detection does not enter a
+user's map.
+
 Beyond the thesis each object keeps confidence-weighted label votes (its label is
 the majority), boxes merge only with objects of the same class or of a class listed
 as confusable (or any class when ``merge_across_classes``), object ids are stable,
@@ -30,7 +47,11 @@ import numpy as np
 from yolo_store.detector import canonical_label
 
 SHAPES = ('cube', 'sphere', 'cylinder')
+ASSOCIATIONS = ('thesis', 'overlap')
 STATE_VERSION = 1
+# Extents below this count as this for overlap volumes: a box lifted from one point or a
+# flat object has (nearly) no volume, and a ratio of zero volumes says nothing [m].
+MIN_OVERLAP_EXTENT = 0.01
 
 
 class FusionConfigError(ValueError):
@@ -46,8 +67,16 @@ class FusionConfig:
     # Marker extent = fused size * factor of the object's shape.
     shape_scale: dict = field(default_factory=lambda: {'cube': 1.0, 'sphere': 0.9, 'cylinder': 0.9})
     weight_increment: float = 1.0
-    # A box replaces objects closer than this factor times its largest extent.
+    # thesis: a box replaces objects closer than match_radius_factor times its largest
+    # extent; overlap: closer than that times the larger of the box's and the object's
+    # largest extent, or overlapping by min_overlap, and merged objects chain-merge.
+    association: str = 'overlap'
     match_radius_factor: float = 0.5
+    # Intersection volume / the smaller box's volume from which boxes are one object.
+    min_overlap: float = 0.3
+    # Objects seen fewer times are kept but not confirmed: not shown (markers, services,
+    # queries), and a box may absorb them but not fuse two confirmed objects apart.
+    min_times_seen: int = 3
     merge_across_classes: bool = False
     # Groups of classes a detector confuses for the same object (the thesis saw an
     # orange first detected as an apple); a box may merge into an object of its group.
@@ -69,7 +98,13 @@ class FusionConfig:
         if not isinstance(self.shape_scale, dict):
             raise FusionConfigError('shape_scale must be a mapping shape -> factor, got %r' % (self.shape_scale,))
         self.shape_scale = dict(self.shape_scale)
-        for name in ('confidence_threshold', 'weight_increment', 'match_radius_factor'):
+        if self.association not in ASSOCIATIONS:
+            raise FusionConfigError('association must be one of %s, got %r'
+                                    % (', '.join(ASSOCIATIONS), self.association))
+        if (not isinstance(self.min_times_seen, int) or isinstance(self.min_times_seen, bool)
+                or self.min_times_seen < 1):
+            raise FusionConfigError('min_times_seen must be a whole number >= 1, got %r' % (self.min_times_seen,))
+        for name in ('confidence_threshold', 'weight_increment', 'match_radius_factor', 'min_overlap'):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
                 raise FusionConfigError('%s must be a finite number, got %r' % (name, value))
@@ -78,6 +113,8 @@ class FusionConfig:
             raise FusionConfigError('weight_increment must be > 0, got %r' % self.weight_increment)
         if self.match_radius_factor < 0:
             raise FusionConfigError('match_radius_factor must be >= 0, got %r' % self.match_radius_factor)
+        if not 0 < self.min_overlap <= 1:
+            raise FusionConfigError('min_overlap must be in (0, 1], got %r' % self.min_overlap)
         for shape in SHAPES:
             self.shape_scale.setdefault(shape, 1.0)
         for shape, factor in self.shape_scale.items():
@@ -119,7 +156,9 @@ class FusionConfig:
         return object_label in self._groups.get(box_label, ())
 
     def fingerprint(self):
-        """A short hash of everything that changes the fused result."""
+        """A short hash of everything that changes the fused result.
+
+        Not the marker scales: they change what is drawn, not the fused objects."""
         d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != 'shape_scale'}
         text = json.dumps(d, sort_keys=True, default=list)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -234,6 +273,17 @@ def boxes_from_array(array):
     return boxes, problems
 
 
+def _overlap_ratios(centre, size, centres, sizes):
+    """Intersection volume / the smaller volume of one axis-aligned box with each row of
+    (centres, sizes); extents below MIN_OVERLAP_EXTENT count as that."""
+    half = np.maximum(np.asarray(size, dtype=float), MIN_OVERLAP_EXTENT) / 2
+    halves = np.maximum(sizes, MIN_OVERLAP_EXTENT) / 2
+    c = np.asarray(centre, dtype=float)
+    sides = np.minimum(c + half, centres + halves) - np.maximum(c - half, centres - halves)
+    inter = np.prod(np.clip(sides, 0.0, None), axis=1)
+    return inter / np.minimum(np.prod(2 * half), np.prod(2 * halves, axis=1))
+
+
 @dataclass
 class UpdateResult:
     arrays: int = 0             # arrays fused by this update
@@ -264,15 +314,24 @@ class FusedMap:
         self.arrays_fused = 0
         self.boxes_fused = 0
         self._objects = {}                   # id -> FusedObject
-        # Rows of object centres for vectorized matching; _row_ids[r] is the id in row r.
+        # Rows of object centres and sizes for vectorized matching; _row_ids[r] is the id in row r.
         self._centres = np.empty((64, 3))
+        self._sizes = np.empty((64, 3))
         self._row_ids = []
         self._row_of = {}
 
     # ---- reading -------------------------------------------------------------------
     def objects(self):
-        """All objects, ordered by id."""
+        """All objects, ordered by id (confirmed or not)."""
         return [self._objects[i] for i in sorted(self._objects)]
+
+    def is_confirmed(self, obj):
+        """Seen at least min_times_seen times: shown and answered with."""
+        return obj.times_seen >= self.config.min_times_seen
+
+    def confirmed_objects(self):
+        """The objects the map shows (markers, ``get_objects``, queries), ordered by id."""
+        return [o for o in self.objects() if self.is_confirmed(o)]
 
     def get(self, object_id):
         return self._objects.get(object_id)
@@ -321,19 +380,45 @@ class FusedMap:
         self.boxes_fused += result.boxes
         return result
 
-    def _matches(self, box):
+    def _matches(self, centre, size, label, exclude=None):
+        """Ids (ascending) of the objects a box (or object) of this centre, size, label matches."""
         n = len(self._row_ids)
         if n == 0:
             return []
-        radius = self.config.match_radius_factor * max(box.size)
-        d = self._centres[:n] - np.asarray(box.centre)
-        close = np.flatnonzero(np.einsum('ij,ij->i', d, d) < radius * radius)
-        ids = [self._row_ids[r] for r in close]
-        return sorted(i for i in ids if self.config.may_merge(box.label, self._objects[i].label))
+        cfg = self.config
+        length = max(size)
+        d = self._centres[:n] - np.asarray(centre)
+        d2 = np.einsum('ij,ij->i', d, d)
+        if cfg.association == 'thesis':
+            radius = cfg.match_radius_factor * length
+            hit = d2 < radius * radius
+        else:
+            radius = cfg.match_radius_factor * np.maximum(length, self._sizes[:n].max(axis=1))
+            hit = d2 < radius * radius
+            hit |= _overlap_ratios(centre, size, self._centres[:n], self._sizes[:n]) >= cfg.min_overlap
+        ids = [self._row_ids[r] for r in np.flatnonzero(hit)]
+        return sorted(i for i in ids if i != exclude and cfg.may_merge(label, self._objects[i].label))
+
+    def _best_of(self, box, ids):
+        """The one of ``ids`` a box matches best: the largest overlap, then the nearest centre."""
+        rows = np.array([self._row_of[i] for i in ids])
+        overlap = _overlap_ratios(box.centre, box.size, self._centres[rows], self._sizes[rows])
+        d = self._centres[rows] - np.asarray(box.centre)
+        d2 = np.einsum('ij,ij->i', d, d)
+        return ids[min(range(len(ids)), key=lambda j: (-overlap[j], d2[j], ids[j]))]
 
     def _fuse_box(self, message_id, box):
         w_box = self.config.weight_increment
-        matched = [self._objects[i] for i in self._matches(box)]
+        ids = self._matches(box.centre, box.size, box.label)
+        if self.config.association == 'overlap' and len(ids) > 1:
+            # One box is one object: it joins its best match and the matches that are
+            # tentative or one object with the best; two confirmed objects apart from
+            # each other stay apart (a box spanning two monitors does not fuse them).
+            best = self._best_of(box, ids)
+            b = self._objects[best]
+            with_best = set(self._matches(b.position, b.size, b.label, exclude=best))
+            ids = [i for i in ids if i == best or i in with_best or not self.is_confirmed(self._objects[i])]
+        matched = [self._objects[i] for i in ids]
         if not matched:
             obj = FusedObject(id=self.next_id, position=tuple(box.centre), size=tuple(box.size),
                               weight=w_box, votes={box.label: box.confidence}, times_seen=1,
@@ -364,7 +449,40 @@ class FusedMap:
         for i in gone:
             self.remove(i)
         self._put(merged)
+        if self.config.association == 'overlap':
+            return self._chain_merge(merged.id, gone)
         return merged.id, gone
+
+    def _chain_merge(self, kept, gone):
+        """Merge the object ``kept`` with the objects it now matches, again until none.
+
+        A merge moves and grows an object, so it may come to overlap a neighbour (two
+        halves of a monitor first seen apart); ``kept`` is the surviving id, ``gone``
+        collects the ids merged away."""
+        while True:
+            obj = self._objects[kept]
+            others = self._matches(obj.position, obj.size, obj.label, exclude=kept)
+            if not others:
+                return kept, gone
+            parts = sorted([obj] + [self._objects[i] for i in others], key=lambda o: o.id)
+            weight = sum(o.weight for o in parts)
+            position = tuple(sum(o.weight * o.position[k] for o in parts) / weight for k in range(3))
+            size = tuple(sum(o.weight * o.size[k] for o in parts) / weight for k in range(3))
+            votes = {}
+            for o in parts:
+                for label, v in o.votes.items():
+                    votes[label] = votes.get(label, 0.0) + v
+            merged = FusedObject(id=parts[0].id, position=position, size=size, weight=weight, votes=votes,
+                                 times_seen=sum(o.times_seen for o in parts),
+                                 first_seen_ns=min(o.first_seen_ns for o in parts),
+                                 last_seen_ns=max(o.last_seen_ns for o in parts),
+                                 first_message_id=min(o.first_message_id for o in parts),
+                                 last_message_id=max(o.last_message_id for o in parts))
+            for o in parts[1:]:
+                self.remove(o.id)
+                gone.add(o.id)
+            self._put(merged)
+            kept = merged.id
 
     def _put(self, obj):
         row = self._row_of.get(obj.id)
@@ -372,9 +490,11 @@ class FusedMap:
             row = len(self._row_ids)
             if row == len(self._centres):
                 self._centres = np.concatenate([self._centres, np.empty_like(self._centres)])
+                self._sizes = np.concatenate([self._sizes, np.empty_like(self._sizes)])
             self._row_ids.append(obj.id)
             self._row_of[obj.id] = row
         self._centres[row] = obj.position
+        self._sizes[row] = obj.size
         self._objects[obj.id] = obj
 
     def remove(self, object_id):
@@ -388,6 +508,7 @@ class FusedMap:
             moved = self._row_ids[last]
             self._row_ids[row] = moved
             self._centres[row] = self._centres[last]
+            self._sizes[row] = self._sizes[last]
             self._row_of[moved] = row
         self._row_ids.pop()
         return obj
@@ -395,7 +516,7 @@ class FusedMap:
     # ---- persistence ---------------------------------------------------------------
     def object_document(self, object_id):
         obj = self._objects[object_id]
-        return obj.to_document(self.shape_of(obj))
+        return dict(obj.to_document(self.shape_of(obj)), confirmed=self.is_confirmed(obj))
 
     def object_documents(self):
         return [self.object_document(i) for i in sorted(self._objects)]
@@ -404,7 +525,8 @@ class FusedMap:
         return {'version': STATE_VERSION, 'last_message_id': self.last_message_id,
                 'next_id': self.next_id, 'arrays_fused': self.arrays_fused,
                 'boxes_fused': self.boxes_fused, 'object_count': len(self._objects),
-                'config': self.config.fingerprint()}
+                'config': self.config.fingerprint(), 'association': self.config.association,
+                'min_times_seen': self.config.min_times_seen}
 
     @classmethod
     def from_documents(cls, config, state, object_docs):

@@ -17,6 +17,10 @@ threshold leave the map and are marked ``removed`` in the ``objects`` collection
 Services: ``~get_objects``, ``~query_objects`` (``yolo_store.query``),
 ``~delete_object`` and ``~clear_map`` (to ``objects_trash``).
 
+Objects seen fewer than ``min_times_seen`` times stay in the fused map and the
+``objects`` collection (``confirmed: false``) but are not drawn and not answered
+with (``_served_objects``; ``include_unconfirmed`` lets the services return them).
+
 Every change of the map goes through ``_commit``, which saves it and publishes
 the markers; services that change the map (delete, clear) and evidence steps
 that remove objects use the same path.
@@ -48,8 +52,8 @@ from yolo_store.store import MessageStore
 from yolo_store.transforms import transform_to_matrix
 
 FUSION_PARAMS = ('confidence_threshold', 'excluded_classes', 'sphere_classes', 'cylinder_classes',
-                 'shape_scale', 'weight_increment', 'match_radius_factor', 'merge_across_classes',
-                 'confusable_classes')
+                 'shape_scale', 'weight_increment', 'association', 'match_radius_factor', 'min_overlap',
+                 'min_times_seen', 'merge_across_classes', 'confusable_classes')
 DB_ERRORS = (pymongo.errors.PyMongoError, OSError)
 
 
@@ -100,6 +104,8 @@ class ObjectMapNode:
         self.persist = bool(p('persist', True))
         self.rebuild = bool(p('rebuild', False))
         self.retry_s = float(p('db_retry_s', 2.0))
+        # Services (not markers) also answer with objects seen fewer than min_times_seen times.
+        self.include_unconfirmed = bool(p('include_unconfirmed', False))
         fusion_params = {k: rospy.get_param('~' + k) for k in FUSION_PARAMS if rospy.has_param('~' + k)}
         try:
             self.config = FusionConfig.from_dict(fusion_params)
@@ -231,9 +237,9 @@ class ObjectMapNode:
             rospy.logwarn('object_map: message_id %d: %s (box left out)', message_id, problem)
         if result.arrays:
             rospy.loginfo('object_map: fused %d arrays through message_id %d (%d boxes, %d filtered): '
-                          '%d objects; %d history documents read since start',
+                          '%d objects, %d confirmed; %d history documents read since start',
                           result.arrays, self.fused.last_message_id, result.boxes, result.filtered,
-                          len(self.fused), self.arrays_read)
+                          len(self.fused), len(self.fused.confirmed_objects()), self.arrays_read)
         self._commit(result)
         return result.arrays
 
@@ -323,22 +329,26 @@ class ObjectMapNode:
 
     def publish_markers(self, _event=None):
         with self.lock:
-            array = self.markers.build(self.fused.objects(), self.fused.shape_of)
+            array = self.markers.build(self.fused.confirmed_objects(), self.fused.shape_of)
         self.marker_pub.publish(array)
 
     # ---- services ------------------------------------------------------------------
     def _map_object(self, obj):
         return to_map_object(obj, self.fused.shape_of(obj), self.tracker.probability(obj))
 
+    def _served_objects(self):
+        """The objects ~get_objects and ~query_objects answer with (the confirmed ones)."""
+        return self.fused.objects() if self.include_unconfirmed else self.fused.confirmed_objects()
+
     def handle_get_objects(self, _req):
         with self.lock:
-            objects = [self._map_object(o) for o in self.fused.objects()]
+            objects = [self._map_object(o) for o in self._served_objects()]
         return GetObjectsResponse(objects=objects)
 
     def handle_query(self, req):
         with self.lock:
             try:
-                r = run_query(self.fused.objects(), req.mode, req.label, req.point, req.radius, req.k,
+                r = run_query(self._served_objects(), req.mode, req.label, req.point, req.radius, req.k,
                               req.reference_label, known_labels=self.known_labels)
             except QueryError as e:
                 rospy.logwarn('object_map: query refused: %s', e)
