@@ -11,7 +11,7 @@ node saves it.  Then:
     Goal <= 2 ms and flat in N (the thesis re-read the whole collection every cycle).
 ``map_save_ms_median_<N>``       writing the changed objects and the state (journaled).
 ``restart_s_<N>``                start of the object_map_node process to the first
-    MarkerArray showing the whole map (restored from ``objects``, no history re-read).
+    MarkerArray showing the whole map (its confirmed objects) (restored from ``objects``, no history re-read).
 ``rebuild_s_<N>``                the same with ``rebuild:=true``: the whole history read
     and fused again, as a map without persistence has to.
 """
@@ -145,7 +145,7 @@ def main():
                     save_ms.append((t2 - t1) * 1e3)
                 print('fusion_update_ms_median_%d: %.2f' % (n, np.median(update_ms)))
                 print('map_save_ms_median_%d: %.2f' % (n, np.median(save_ms)))
-                expected = {('labels', o.id): label_text(o) for o in fused.objects()}
+                expected = {('labels', o.id): label_text(o) for o in fused.confirmed_objects()}
                 topic = '/bench_fusion/markers_%d' % n
                 print('restart_s_%d: %.2f' % (n, measure_start(server.uri, expected, topic)))
                 sys.stdout.flush()

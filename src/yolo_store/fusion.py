@@ -103,7 +103,8 @@ class FusionConfig:
                                     % (', '.join(ASSOCIATIONS), self.association))
         if (not isinstance(self.min_times_seen, int) or isinstance(self.min_times_seen, bool)
                 or self.min_times_seen < 1):
-            raise FusionConfigError('min_times_seen must be a whole number >= 1, got %r' % (self.min_times_seen,))
+            raise FusionConfigError('min_times_seen must be a whole number >= 1, got %r'
+                                    % (self.min_times_seen,))
         for name in ('confidence_threshold', 'weight_increment', 'match_radius_factor', 'min_overlap'):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
