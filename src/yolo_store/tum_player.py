@@ -175,10 +175,8 @@ class TumPlayerNode:
             raise IOError('depth %s is %dx%d but colour %s is %dx%d' % (
                 f.depth_path, depth.shape[1], depth.shape[0], f.rgb_path, rgb.shape[1], rgb.shape[0]))
         xyz = depth_to_xyz(depth, self.fx, self.fy, self.cx, self.cy)
-        position, quaternion = self.poses[i]
         msgs = dict(
             stamp=stamp,
-            tf=TFMessage([pose_transform(stamp, self.map_frame, self.camera_frame, position, quaternion)]),
             info=camera_info(header, rgb.shape[1], rgb.shape[0], self.fx, self.fy, self.cx, self.cy),
             image=rgb_to_image(rgb, header, 'rgb8'),
             cloud=arrays_to_cloud(xyz, rgb, header))
@@ -291,6 +289,11 @@ class TumPlayerNode:
                 return
             self._tick_clock()
             time.sleep(0.05)
+        # Whoever takes the clouds looks up tf: give its /tf connection a moment too.
+        deadline = time.monotonic() + 2.0
+        while self.pub_tf.get_num_connections() == 0 and time.monotonic() < deadline and not rospy.is_shutdown():
+            self._tick_clock()
+            time.sleep(0.05)
 
     # ------------------------------------------------------------------ main loop
     def _show_progress(self, done, t0, final=False):
@@ -308,8 +311,14 @@ class TumPlayerNode:
                 sys.stderr.write(line + '\n')
                 sys.stderr.flush()
 
+    def _publish_tf(self, i):
+        if i < len(self.frames):
+            position, quaternion = self.poses[i]
+            stamp = rospy.Time.from_sec(self.frames[i].stamp)
+            self.pub_tf.publish(TFMessage([pose_transform(stamp, self.map_frame, self.camera_frame,
+                                                          position, quaternion)]))
+
     def _publish(self, msgs):
-        self.pub_tf.publish(msgs['tf'])
         self.pub_info.publish(msgs['info'])
         self.pub_image.publish(msgs['image'])
         if 'depth' in msgs:
@@ -327,6 +336,11 @@ class TumPlayerNode:
         threading.Thread(target=self._prefetch, args=(frames,), daemon=True).start()
         if self.mode == 'realtime':
             self._set_clock(stamps[0], float('inf'))
+        # tf of each frame goes out one frame ahead (with the previous cloud): tf and the cloud
+        # travel on different connections, and a lookup at the cloud's stamp must not race its
+        # transform (in lock-step the clock stands still until the frame is acknowledged).
+        self._publish_tf(0)
+        time.sleep(0.1)
         t0 = time.monotonic()
         for i in range(len(stamps)):
             item = frames.get()
@@ -342,6 +356,7 @@ class TumPlayerNode:
                 cap = stamps[i + 1] - 1e-6 if i + 1 < len(stamps) else float('inf')
                 self._set_clock(stamps[i], cap)
             self._publish(item)
+            self._publish_tf(i + 1)
             self.published += 1
             if self.mode == 'lockstep':
                 timeout = self.first_frame_timeout if self.published == 1 else self.lockstep_timeout
