@@ -20,7 +20,7 @@ association: overlap               # overlap: centres within match_radius_factor
                                    # overlapping by min_overlap; chain merges. thesis: the thesis's rule
 match_radius_factor: 0.5           # thesis: a box replaces objects closer than this times its largest extent
 min_overlap: 0.3                   # overlap: intersection volume / smaller box volume that makes one object
-min_times_seen: 3                  # objects seen fewer times are kept but not shown or answered with
+min_times_seen: 2                  # objects seen fewer times are kept but not shown or answered with
 include_unconfirmed: false         # true: get_objects and query_objects also return the unconfirmed objects
 merge_across_classes: false        # true: a box merges into objects of any class
 confusable_classes:                # classes a box may merge across (the thesis's orange seen as apple)

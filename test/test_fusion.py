@@ -150,7 +150,7 @@ def test_overlap_a_box_inside_a_big_object_matches_though_its_centre_is_far():
     # A flat 0.6 x 0.6 object; a 0.1 m box inside it near a corner: the centres are
     # 0.354 m apart (> 0.3 = half the object's length), but the box lies wholly inside.
     cfg = FusionConfig()
-    assert (cfg.association, cfg.min_overlap, cfg.min_times_seen) == ('overlap', 0.3, 3)
+    assert (cfg.association, cfg.min_overlap, cfg.min_times_seen) == ('overlap', 0.3, 2)
     fused = FusedMap()
     fused.update_boxes(1, [box(0, 0, 0, size=(0.6, 0.6, 0.1))])
     fused.update_boxes(2, [box(0.25, 0.25, 0, l=0.1)])
@@ -261,7 +261,7 @@ def test_chain_merge_when_a_grown_object_comes_to_overlap_its_neighbour():
 # ---- confirmation ----------------------------------------------------------------------------
 
 def test_objects_seen_fewer_than_min_times_seen_are_kept_but_not_confirmed():
-    fused = FusedMap()
+    fused = FusedMap(FusionConfig(min_times_seen=3))
     for mid in (1, 2, 3):
         fused.update_boxes(mid, [box(0, 0, 0)] + [box(1, 0, 0)] * (mid < 3) + [box(2, 0, 0)] * (mid == 1))
     assert [(o.position[0], o.times_seen) for o in fused.objects()] == [(0, 3), (1, 2), (2, 1)]
@@ -269,7 +269,7 @@ def test_objects_seen_fewer_than_min_times_seen_are_kept_but_not_confirmed():
     assert [d['confirmed'] for d in fused.object_documents()] == [True, False, False]
     assert fused.state_document()['min_times_seen'] == 3
     # A restore gives the same confirmed objects; min_times_seen 1 shows everything.
-    restored = FusedMap.from_documents(FusionConfig(), fused.state_document(), fused.object_documents())
+    restored = FusedMap.from_documents(FusionConfig(min_times_seen=3), fused.state_document(), fused.object_documents())
     assert restored.confirmed_objects() == fused.confirmed_objects()
     everything = FusedMap(FusionConfig(min_times_seen=1))
     everything.update([pom(1, [box(0, 0, 0), box(1, 0, 0)])])
@@ -414,7 +414,7 @@ def test_restore_refuses_interrupted_saves_and_other_parameters():
     with pytest.raises(ValueError, match='interrupted save'):
         FusedMap.from_documents(FusionConfig(), state, docs[1:])
     for other in (FusionConfig(confidence_threshold=0.5), THESIS, FusionConfig(min_overlap=0.5),
-                  FusionConfig(min_times_seen=2)):
+                  FusionConfig(min_times_seen=3)):
         with pytest.raises(ValueError, match='other fusion parameters'):
             FusedMap.from_documents(other, state, docs)
 

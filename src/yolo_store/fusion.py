@@ -76,7 +76,7 @@ class FusionConfig:
     min_overlap: float = 0.3
     # Objects seen fewer times are kept but not confirmed: not shown (markers, services,
     # queries), and a box may absorb them but not fuse two confirmed objects apart.
-    min_times_seen: int = 3
+    min_times_seen: int = 2
     merge_across_classes: bool = False
     # Groups of classes a detector confuses for the same object (the thesis saw an
     # orange first detected as an apple); a box may merge into an object of its group.
