@@ -153,7 +153,8 @@ class ObjectMapNode:
         if self.evidence_enabled:
             self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(30))
             self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
-            rospy.Subscriber(self.cloud_topic, PointCloud2, self.on_cloud, queue_size=2, buff_size=2 ** 24)
+            rospy.Subscriber(self.cloud_topic, PointCloud2, self.on_cloud, queue_size=2, buff_size=2 ** 24,
+                             tcp_nodelay=True)
         rospy.Subscriber('/yolo_store/pom_array', pom_Array, lambda _msg: self._wake.set(), queue_size=10)
 
     # ---- start-up ------------------------------------------------------------------

@@ -8,6 +8,7 @@ lookup of map <- cloud frame at the cloud's stamp, lift the boxes
 array.  Clouds arriving meanwhile are dropped except the newest.  Every cloud
 received gets a StageTiming message, skipped ones with a ``skipped`` stage.
 """
+import select
 import threading
 import time
 
@@ -78,6 +79,46 @@ def call_with_timeout(proxy, timeout, *args):
     return box['response']
 
 
+class PersistentService:
+    """A service client keeping one connection open (no master lookup and TCP set-up per
+    call); a connection found closed by the server, or one that failed or timed out, is
+    replaced by a fresh one on the next call."""
+
+    def __init__(self, name, service_class):
+        self.name, self.service_class = name, service_class
+        self.proxy = rospy.ServiceProxy(name, service_class, persistent=True)
+
+    def reset(self):
+        old, self.proxy = self.proxy, rospy.ServiceProxy(self.name, self.service_class, persistent=True)
+        try:
+            old.close()   # a call abandoned after a timeout ends with an error in its thread
+        except Exception:
+            pass
+
+    def _connected(self):
+        transport = self.proxy.transport
+        if transport is None or transport.socket is None:
+            return False
+        try:
+            # An idle service connection has nothing to read: readable means the server closed it.
+            readable, _, _ = select.select([transport.socket], [], [], 0)
+        except (OSError, ValueError):
+            readable = True
+        if readable:
+            self.reset()
+            return False
+        return True
+
+    def call(self, timeout, *args):
+        if not self._connected():
+            self.proxy.wait_for_service(timeout=timeout)
+        try:
+            return call_with_timeout(self.proxy, timeout, *args)
+        except Exception:
+            self.reset()
+            raise
+
+
 class ObjectMappingNode:
     def __init__(self):
         p = lambda name, default: rospy.get_param('~' + name, default)  # noqa: E731
@@ -110,9 +151,9 @@ class ObjectMappingNode:
 
         self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(30))
         self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
-        self.detect_proxy = rospy.ServiceProxy(self.detect_service, Detect)
-        self.max_index_proxy = rospy.ServiceProxy(self.max_index_service, GetMaxIndex)
-        self.store_proxy = rospy.ServiceProxy(self.store_service, StorePomArray)
+        self.detect_proxy = PersistentService(self.detect_service, Detect)
+        self.max_index_proxy = PersistentService(self.max_index_service, GetMaxIndex)
+        self.store_proxy = PersistentService(self.store_service, StorePomArray)
         self.array_pub = rospy.Publisher('/yolo_store/pom_array', pom_Array, queue_size=10)
         self.timing_pub = rospy.Publisher('/yolo_store/timing', StageTiming, queue_size=50)
 
@@ -125,7 +166,9 @@ class ObjectMappingNode:
         self._pending = None               # newest cloud waiting for the worker
         self._worker = threading.Thread(target=self._work, name='object_mapping', daemon=True)
         self._worker.start()
-        rospy.Subscriber(self.cloud_topic, PointCloud2, self._on_cloud, queue_size=2, buff_size=2 ** 24)
+        # tcp_nodelay: the cloud's last segment goes out at once (lock-step hand-over)
+        rospy.Subscriber(self.cloud_topic, PointCloud2, self._on_cloud, queue_size=2, buff_size=2 ** 24,
+                         tcp_nodelay=True)
         rospy.loginfo('object_mapping: clouds from %s, detection by %s %s, estimator "%s", map frame "%s"',
                       rospy.resolve_name(self.cloud_topic), self.detection_mode,
                       self.detect_service if self.detection_mode == 'service' else self.boxes_topic,
@@ -234,8 +277,7 @@ class ObjectMappingNode:
         image = rgb_to_image(rgb, header, 'rgb8')
         deadline = time.monotonic() + self.detect_timeout
         try:
-            self.detect_proxy.wait_for_service(timeout=self.detect_timeout)
-            response = call_with_timeout(self.detect_proxy, max(0.1, deadline - time.monotonic()), image)
+            response = self.detect_proxy.call(max(0.1, deadline - time.monotonic()), image)
         except (rospy.ROSException, rospy.ServiceException) as e:
             raise CloudSkipped('detector %s not answering within %.1f s: %s'
                                % (rospy.resolve_name(self.detect_service), self.detect_timeout, e))
@@ -261,11 +303,9 @@ class ObjectMappingNode:
 
     def _store(self, array):
         try:
-            self.max_index_proxy.wait_for_service(timeout=self.store_timeout)
-            max_index = call_with_timeout(self.max_index_proxy, self.store_timeout).max_index
+            max_index = self.max_index_proxy.call(self.store_timeout).max_index
             array.message_id = max_index + 1
-            self.store_proxy.wait_for_service(timeout=self.store_timeout)
-            reply = call_with_timeout(self.store_proxy, self.store_timeout, array)
+            reply = self.store_proxy.call(self.store_timeout, array)
         except (rospy.ROSException, rospy.ServiceException) as e:
             raise CloudSkipped('database %s / %s not answering within %.1f s, %d boxes not stored: %s'
                                % (rospy.resolve_name(self.max_index_service), rospy.resolve_name(self.store_service),

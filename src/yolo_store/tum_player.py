@@ -125,7 +125,7 @@ class TumPlayerNode:
         self._acked = set()
         self._ack_cv = threading.Condition()
         if self.mode == 'lockstep':
-            rospy.Subscriber(timing_topic, StageTiming, self._on_timing, queue_size=50)
+            rospy.Subscriber(timing_topic, StageTiming, self._on_timing, queue_size=50, tcp_nodelay=True)
 
         # Simulated clock: sim = base_sim + (wall - base_wall) * rate, never beyond cap.
         self._clock_lock = threading.Lock()
