@@ -20,7 +20,7 @@ cy: 239.5
 max_pose_gap: 0.1         # s; frames farther than this from ground-truth samples are skipped
 lockstep_timeout: 5.0     # s to wait for a frame's timing message before going on
 first_frame_timeout: 60.0 # s for the first frame (detector start-up)
-lockstep_node: ""         # only timing messages of this node count (empty: any)
+lockstep_node: object_mapping  # only timing messages of this node count (the map node reports too); "" = any
 wait_for_subscribers: 30.0  # s to wait for min_subscribers cloud subscribers before the first frame (0: don't)
 min_subscribers: 1        # e.g. 2 with rosbag record beside the mapping node
 publish_clock: true

@@ -12,7 +12,7 @@ from helpers import wait_for
 from tum_detections import tum_pom_arrays
 from yolo_store.fusion import FusionConfig, fuse_all
 from yolo_store.map_store import MapStore
-from yolo_store.msg import pom_Array
+from yolo_store.msg import StageTiming, pom_Array
 from yolo_store.srv import GetObjects, QueryObjects, QueryObjectsRequest
 from yolo_store.store import MessageStore
 
@@ -92,10 +92,20 @@ def test_map_of_real_boxes_and_the_same_markers_after_kill9_of_node_and_server(
     ids = store_arrays(store, first)
 
     listener = MarkerListener('/t_map1/markers')
+    timings = []
+    timing_sub = rospy.Subscriber('/t_map1/timing', StageTiming, timings.append, queue_size=100)
     params = dict(mongodb_uri=mongo_server.uri, poll_rate=5.0, publish_rate=2.0)
-    remaps = {'/yolo_store/markers': '/t_map1/markers', '/yolo_store/pom_array': '/t_map1/pom_array'}
+    remaps = {'/yolo_store/markers': '/t_map1/markers', '/yolo_store/pom_array': '/t_map1/pom_array',
+              '/yolo_store/timing': '/t_map1/timing'}
     node = start_node('object_map_node', name='t_map1', params=params, remaps=remaps)
     wait_for(lambda: 'through message_id %d' % ids[-1] in node.log(), 60, what='the map node to fuse all arrays')
+
+    # One StageTiming per fused update, stamped with the newest array it fused.
+    last = wait_for(lambda: timings and timings[-1].message_id == ids[-1] and timings[-1], 10,
+                    what='the timing of the last fused update')
+    assert all(t.node == '/t_map1' and list(t.stages) == ['read', 'fusion', 'save', 'total'] for t in timings)
+    assert all(min(t.ms) >= 0 and t.ms[3] >= t.ms[1] for t in timings)
+    assert last.header.stamp == max(a.header.stamp for a in first)
 
     # The map equals a full re-fusion of the stored history from scratch, exactly.
     expected = full_refusion(mongo_server.uri)
@@ -164,6 +174,10 @@ def test_map_of_real_boxes_and_the_same_markers_after_kill9_of_node_and_server(
                    node.log()[n_log:])
     assert sum(int(a) for a, _ in m) == len(later) and int(m[-1][1]) == len(later)
     assert_same_objects(get_objects('/t_map1/get_objects'), full_refusion(mongo_server.uri))
+    last = wait_for(lambda: timings and timings[-1].message_id == new_ids[-1] and timings[-1], 10,
+                    what='the timing of the update after the restart')
+    assert last.header.stamp == max(a.header.stamp for a in later)
+    timing_sub.unregister()
     wake.unregister()
     listener.close()
 

@@ -21,7 +21,9 @@ def test_thirty_frames_then_a_second_run_from_the_persisted_map(rospy_node, star
     data = shared_data('tum_fr1_desk')
     ns = '/t_pipe'
     timings = []
-    sub = rospy.Subscriber(ns + '/timing', StageTiming, timings.append, queue_size=100)
+    map_timings = []   # the map node reports its fused updates on the same topic
+    sub = rospy.Subscriber(ns + '/timing', StageTiming, lambda m: (
+        timings if m.node.endswith('/object_mapping') else map_timings).append(m), queue_size=100)
     with SimTime(rospy):
         pipe = Pipeline(rospy, start_node, ns, mongo_server.uri, tmp_path).start()
         player = pipe.play(data, FRAMES, 't_pipe_player', start_frame=START)
@@ -31,6 +33,11 @@ def test_thirty_frames_then_a_second_run_from_the_persisted_map(rospy_node, star
         player.stop()
         assert len(timings) == FRAMES, pipe.logs()
         assert not [t for t in timings if 'skipped' in t.stages], pipe.logs()
+        newest = max(t.header.stamp for t in timings)
+        wait_for(lambda: map_timings and max(t.header.stamp for t in map_timings) == newest, 10,
+                 what='the map node timing of the last frame')
+        assert {t.node for t in map_timings} == {ns + '/object_map'}
+        assert all('fusion' in t.stages for t in map_timings)
 
         # Plausible places: the desk's monitor and keyboard are there; every object is at table or
         # monitor height and sits on (or just behind) points the camera measured.

@@ -24,7 +24,9 @@ def test_recorded_bag_gives_the_same_map(rospy_node, start_node, mongo_server, t
     bag = tmp_path / 'session.bag'
     topics = [ns + '/cloud', ns + '/image', ns + '/camera_info', '/tf']
     timings = []
-    sub = rospy.Subscriber(ns + '/timing', StageTiming, timings.append, queue_size=100)
+    map_timings = []   # the map node reports its fused updates on the same topic
+    sub = rospy.Subscriber(ns + '/timing', StageTiming, lambda m: (
+        timings if m.node.endswith('/object_mapping') else map_timings).append(m), queue_size=100)
     with SimTime(rospy):
         live = Pipeline(rospy, start_node, ns, mongo_server.uri, tmp_path).start()
         record = subprocess.Popen(['rosbag', 'record', '-O', str(bag), '__name:=t_bag_record'] + topics,

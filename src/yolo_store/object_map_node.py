@@ -42,7 +42,7 @@ from yolo_store.detector import canonical_label, resolve_model_file
 from yolo_store.fusion import FusedMap, FusionConfig, FusionConfigError, UpdateResult
 from yolo_store.map_store import MapStore
 from yolo_store.markers import MarkerBuilder
-from yolo_store.msg import MapObject, pom_Array
+from yolo_store.msg import MapObject, StageTiming, pom_Array
 from yolo_store.persistence import (EvidenceError, EvidenceParams, FrameBuffer, PersistenceError,
                                     PersistenceParams, PersistenceTracker, prepare_frame)
 from yolo_store.query import QueryError, find_by_id, run_query
@@ -146,6 +146,7 @@ class ObjectMapNode:
         self.known_labels = self._known_labels(p('names', 'coco.names'))
 
         self.marker_pub = rospy.Publisher('/yolo_store/markers', MarkerArray, queue_size=1, latch=True)
+        self.timing_pub = rospy.Publisher('/yolo_store/timing', StageTiming, queue_size=50)
         rospy.Service('~get_objects', GetObjects, self.handle_get_objects)
         rospy.Service('~query_objects', QueryObjects, self.handle_query)
         rospy.Service('~delete_object', DeleteObject, self.handle_delete)
@@ -209,7 +210,9 @@ class ObjectMapNode:
 
     def update_once(self):
         """Fuse what is new, save, publish; returns the number of arrays fused."""
+        t_start = time.perf_counter()
         arrays = self.read_new_arrays()
+        t_read = time.perf_counter()
         if not arrays and self.fused.last_message_id > 0:
             top = self.history.max_index()
             if top < self.fused.last_message_id:
@@ -234,6 +237,7 @@ class ObjectMapNode:
                 result.merge(one)
                 if one.arrays:
                     self._evidence(array, one)
+        t_fused = time.perf_counter()
         for message_id, problem in result.problems[:20]:
             rospy.logwarn('object_map: message_id %d: %s (box left out)', message_id, problem)
         if result.arrays:
@@ -242,7 +246,23 @@ class ObjectMapNode:
                           result.arrays, self.fused.last_message_id, result.boxes, result.filtered,
                           len(self.fused), len(self.fused.confirmed_objects()), self.arrays_read)
         self._commit(result)
+        if result.arrays:
+            now = time.perf_counter()
+            self.publish_timing(max(a.header.stamp for a in arrays), [
+                ('read', (t_read - t_start) * 1e3), ('fusion', (t_fused - t_read) * 1e3),
+                ('save', (now - t_fused) * 1e3), ('total', (now - t_start) * 1e3)])
         return result.arrays
+
+    def publish_timing(self, stamp, stages):
+        """One StageTiming per fused update, stamped with the newest fused array's stamp."""
+        t = StageTiming()
+        t.header.stamp = stamp
+        t.header.frame_id = self.map_frame
+        t.node = rospy.get_name()
+        t.message_id = int(self.fused.last_message_id)
+        t.stages = [name for name, _ in stages]
+        t.ms = [float(ms) for _, ms in stages]
+        self.timing_pub.publish(t)
 
     def _commit(self, result):
         """Save the changes of ``result`` (and any not saved before), then publish the markers."""

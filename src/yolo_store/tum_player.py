@@ -90,7 +90,7 @@ class TumPlayerNode:
         self.max_pose_gap = float(p('max_pose_gap', 0.1))
         self.lockstep_timeout = float(p('lockstep_timeout', 5.0))
         self.first_frame_timeout = float(p('first_frame_timeout', 60.0))
-        self.lockstep_node = str(p('lockstep_node', '')).strip('/')
+        self.lockstep_node = str(p('lockstep_node', 'object_mapping')).strip('/')
         self.wait_for_subscribers = float(p('wait_for_subscribers', 30.0))
         self.min_subscribers = int(p('min_subscribers', 1))
         self.wait_for = [str(n) for n in (p('wait_for', []) or [])]
