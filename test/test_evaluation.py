@@ -108,6 +108,11 @@ def test_object_documents_of_the_map_store():
         ('cup', 1.0, 2.0, 0.5, 0.12, 'cylinder', 4)
     with pytest.raises(EvaluationError, match='position'):
         entries_from_documents([{'_id': 9, 'label': 'cup'}])
+    # What the map does not show is not scored: unconfirmed and removed objects.
+    hidden = [dict(docs[0], _id=4, object_id=4, confirmed=False), dict(docs[0], _id=5, object_id=5, removed=True),
+              dict(docs[0], _id=6, object_id=6, kind='removed', removed=True)]
+    assert [e.extra['id'] for e in entries_from_documents(docs + hidden)] == [3]
+    assert [e.extra['id'] for e in entries_from_documents([dict(docs[0], confirmed=True)])] == [3]
 
 
 def test_cli_on_files(tmp_path, capsys):
@@ -130,6 +135,11 @@ def test_cli_reads_the_objects_collection(mongo_server, tmp_path):
     client.message_store.objects.insert_many([
         {'_id': 1, 'object_id': 1, 'kind': 'object', 'label': 'keyboard', 'shape': 'cube', 'weight': 9.0,
          'times_seen': 9, 'position': {'x': 1.05, 'y': 0, 'z': 0}, 'size': {'x': 0.4, 'y': 0.4, 'z': 0.05}},
+        # neither shown nor scored: an unconfirmed and a removed mouse where the true mouse is
+        {'_id': 2, 'object_id': 2, 'kind': 'object', 'confirmed': False, 'label': 'mouse', 'shape': 'cube',
+         'weight': 1.0, 'times_seen': 1, 'position': {'x': 1.3, 'y': 0, 'z': 0}, 'size': {'x': 0.1, 'y': 0.06, 'z': 0.03}},
+        {'_id': 3, 'object_id': 3, 'kind': 'removed', 'removed': True, 'label': 'mouse', 'shape': 'cube',
+         'weight': 5.0, 'times_seen': 5, 'position': {'x': 1.3, 'y': 0, 'z': 0}, 'size': {'x': 0.1, 'y': 0.06, 'z': 0.03}},
         {'_id': 'map_state', 'kind': 'state', 'last_message_id': 12}])
     client.close()
     truth = tmp_path / 'truth.csv'

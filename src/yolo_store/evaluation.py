@@ -220,9 +220,13 @@ def scores_dict(scores):
 
 
 def entries_from_documents(docs):
-    """MapEntry list of fused-object documents of the ``objects`` collection."""
+    """MapEntry list of the fused-object documents of the ``objects`` collection that the map
+    shows: unconfirmed objects (``confirmed: false``; documents without the field count as
+    confirmed) and removed ones are left out."""
     entries = []
     for doc in docs:
+        if doc.get('confirmed', True) is False or doc.get('removed') or doc.get('kind', 'object') != 'object':
+            continue
         try:
             p, s = doc['position'], doc['size']
             entries.append(MapEntry(str(doc['label']), float(p['x']), float(p['y']), float(p['z']),
