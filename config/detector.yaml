@@ -6,7 +6,7 @@ input_width: 416              # network input, a multiple of 32; 416x320 fits 4:
 input_height: 320
 confidence_threshold: 0.35    # objectness x class probability (the thesis value)
 nms_iou: 0.45                 # boxes of one class overlapping more than this are merged
-threads: 1                    # onnxruntime threads; 1 leaves the second of 2 cores to the other nodes (faster pipeline)
+threads: 2                    # onnxruntime threads
 classes: []                   # report only these classes (darknet or COCO spellings); [] = all
 exclude_classes: []           # never report these classes
 image_topic: ""               # subscribe to this image topic and publish ~bounding_boxes; "" = service only

@@ -51,7 +51,7 @@ class YoloNode:
             input_size=(int(rospy.get_param('~input_width', 416)), int(rospy.get_param('~input_height', 320))),
             conf_threshold=float(rospy.get_param('~confidence_threshold', 0.35)),
             nms_iou=float(rospy.get_param('~nms_iou', 0.45)),
-            threads=int(rospy.get_param('~threads', 1)),
+            threads=int(rospy.get_param('~threads', 2)),
             classes=_name_list(rospy.get_param('~classes', []), 'classes'),
             exclude_classes=_name_list(rospy.get_param('~exclude_classes', []), 'exclude_classes'))
         d = self.detector
