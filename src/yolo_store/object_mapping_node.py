@@ -9,6 +9,7 @@ array.  Clouds arriving meanwhile are dropped except the newest.  Every cloud
 received gets a StageTiming message, skipped ones with a ``skipped`` stage.
 """
 import select
+import socket
 import threading
 import time
 
@@ -113,10 +114,17 @@ class PersistentService:
         if not self._connected():
             self.proxy.wait_for_service(timeout=timeout)
         try:
-            return call_with_timeout(self.proxy, timeout, *args)
+            response = call_with_timeout(self.proxy, timeout, *args)
         except Exception:
             self.reset()
             raise
+        transport = self.proxy.transport
+        if transport is not None and transport.socket is not None and not getattr(transport, 'nodelay', False):
+            # rospy leaves Nagle on for service connections: the tail of a large request
+            # (an image) would wait for the server's delayed ACK.
+            transport.socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            transport.nodelay = True
+        return response
 
 
 class ObjectMappingNode:
@@ -166,9 +174,7 @@ class ObjectMappingNode:
         self._pending = None               # newest cloud waiting for the worker
         self._worker = threading.Thread(target=self._work, name='object_mapping', daemon=True)
         self._worker.start()
-        # tcp_nodelay: the cloud's last segment goes out at once (lock-step hand-over)
-        rospy.Subscriber(self.cloud_topic, PointCloud2, self._on_cloud, queue_size=2, buff_size=2 ** 24,
-                         tcp_nodelay=True)
+        rospy.Subscriber(self.cloud_topic, PointCloud2, self._on_cloud, queue_size=2, buff_size=2 ** 24)
         rospy.loginfo('object_mapping: clouds from %s, detection by %s %s, estimator "%s", map frame "%s"',
                       rospy.resolve_name(self.cloud_topic), self.detection_mode,
                       self.detect_service if self.detection_mode == 'service' else self.boxes_topic,
