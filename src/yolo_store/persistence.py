@@ -52,6 +52,17 @@ class PersistenceError(ValueError):
 # Intrinsics from the organized cloud
 # ---------------------------------------------------------------------------
 
+
+def _known_parameters(cls, d, error, what):
+    """``d`` as keyword arguments of dataclass ``cls``; unknown keys raise ``error``."""
+    d = dict(d or {})
+    known = set(cls.__dataclass_fields__)
+    unknown = sorted(set(d) - known)
+    if unknown:
+        raise error('unknown %s parameter(s): %s (known: %s)'
+                    % (what, ', '.join(unknown), ', '.join(sorted(known))))
+    return d
+
 @dataclass
 class Intrinsics:
     """Pinhole intrinsics of an image of size width x height (pixels)."""
@@ -176,13 +187,7 @@ class EvidenceParams:
     @classmethod
     def from_dict(cls, d):
         """Parameters from a dict (e.g. the ``evidence`` ROS parameter); unknown keys are errors."""
-        d = dict(d or {})
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise EvidenceError('unknown evidence parameter(s): %s (known: %s)'
-                                % (', '.join(unknown), ', '.join(sorted(known))))
-        return cls(**d).check()
+        return cls(**_known_parameters(cls, d, EvidenceError, 'evidence')).check()
 
 
 @dataclass
@@ -497,13 +502,7 @@ class PersistenceParams:
 
     @classmethod
     def from_dict(cls, d):
-        d = dict(d or {})
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise PersistenceError('unknown persistence parameter(s): %s (known: %s)'
-                                   % (', '.join(unknown), ', '.join(sorted(known))))
-        p = cls(**d)
+        p = cls(**_known_parameters(cls, d, PersistenceError, 'persistence'))
         p.new_belief(0.0)  # validates every value
         return p
 
