@@ -292,7 +292,9 @@ def test_detector_not_answering_and_busy_node_keeps_the_newest(start_node, rospy
         assert sorted(t.header.stamp.to_sec() for t in new) == [pytest.approx(410.0 + i) for i in range(5)]
         assert sum('skipped' in t.stages for t in new) == 5 - len(arrays)
         processed = [a.header.stamp.to_sec() for a in arrays]
-        assert processed[0] == pytest.approx(410.0) and processed[-1] == pytest.approx(414.0)
+        # The newest cloud is always mapped; whether the first one is depends on whether the
+        # worker took it before the second arrived (a race the node resolves by keeping the newest).
+        assert processed and processed[-1] == pytest.approx(414.0)
         assert processed == sorted(processed)
         assert [a.message_id for a in arrays] == list(range(1, len(arrays) + 1))
         dropped = [t.header.stamp.to_sec() for t in new if 'skipped' in t.stages]
