@@ -7,12 +7,22 @@ import yaml
 
 from helpers import REPO, wait_for
 from yolo_store.map_store import MapStore
+from yolo_store.msg import StageTiming
 
 
 def config(name):
     with open(os.path.join(REPO, 'config', name)) as f:
         return yaml.safe_load(f) or {}
 
+
+
+def subscribe_timings(rospy, ns):
+    """(subscriber, mapping node timings, map node timings) of ``ns``/timing: both nodes
+    report on the same topic, the map node once per fused update."""
+    timings, map_timings = [], []
+    sub = rospy.Subscriber(ns + '/timing', StageTiming, lambda m: (
+        timings if m.node.endswith('/object_mapping') else map_timings).append(m), queue_size=100)
+    return sub, timings, map_timings
 
 class Pipeline:
     def __init__(self, rospy, start_node, ns, uri, tmp_path):

@@ -3,9 +3,8 @@ mapper, map node) on the player's clock; then a restart from the persisted map a
 import numpy as np
 
 from helpers import shared_data, wait_for
-from pipeline_rig import Pipeline, SimTime
+from pipeline_rig import Pipeline, SimTime, subscribe_timings
 from yolo_store.demo_report import floor_cloud
-from yolo_store.msg import StageTiming
 
 FRAMES = 30
 START = 30      # frames 30-59: the camera sweeps over the keyboard and the monitors
@@ -20,10 +19,7 @@ def test_thirty_frames_then_a_second_run_from_the_persisted_map(rospy_node, star
     rospy = rospy_node
     data = shared_data('tum_fr1_desk')
     ns = '/t_pipe'
-    timings = []
-    map_timings = []   # the map node reports its fused updates on the same topic
-    sub = rospy.Subscriber(ns + '/timing', StageTiming, lambda m: (
-        timings if m.node.endswith('/object_mapping') else map_timings).append(m), queue_size=100)
+    sub, timings, map_timings = subscribe_timings(rospy, ns)
     with SimTime(rospy):
         pipe = Pipeline(rospy, start_node, ns, mongo_server.uri, tmp_path).start()
         player = pipe.play(data, FRAMES, 't_pipe_player', start_frame=START)

@@ -4,8 +4,7 @@ import signal
 import subprocess
 
 from helpers import shared_data, wait_for
-from pipeline_rig import Pipeline, SimTime
-from yolo_store.msg import StageTiming
+from pipeline_rig import Pipeline, SimTime, subscribe_timings
 from yolo_store.server import LocalServer
 
 FRAMES = 20
@@ -23,10 +22,7 @@ def test_recorded_bag_gives_the_same_map(rospy_node, start_node, mongo_server, t
     ns = '/t_bag'
     bag = tmp_path / 'session.bag'
     topics = [ns + '/cloud', ns + '/image', ns + '/camera_info', '/tf']
-    timings = []
-    map_timings = []   # the map node reports its fused updates on the same topic
-    sub = rospy.Subscriber(ns + '/timing', StageTiming, lambda m: (
-        timings if m.node.endswith('/object_mapping') else map_timings).append(m), queue_size=100)
+    sub, timings, map_timings = subscribe_timings(rospy, ns)
     with SimTime(rospy):
         live = Pipeline(rospy, start_node, ns, mongo_server.uri, tmp_path).start()
         record = subprocess.Popen(['rosbag', 'record', '-O', str(bag), '__name:=t_bag_record'] + topics,
