@@ -37,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from yolo_store.query import attribute, object_id
 from yolo_store.transforms import apply
 
 
@@ -669,19 +670,13 @@ class PersistenceTracker:
                 self.beliefs[_object_id(d)] = PersistenceBelief.from_dict(d['persistence'])
 
 
-def _get(obj, name, default=None):
-    if isinstance(obj, dict):
-        return obj.get(name, default)
-    return getattr(obj, name, default)
-
-
 def _object_id(obj):
-    v = _get(obj, 'id')
-    return int(_get(obj, 'object_id') if v is None else v)
+    """Id of a map object; an object without one is an error here (beliefs are keyed by it)."""
+    return int(object_id(obj))
 
 
 def _vec(obj, name):
-    v = _get(obj, name)
+    v = attribute(obj, name)
     if isinstance(v, dict):
         v = (v['x'], v['y'], v['z'])
     elif hasattr(v, 'x'):
@@ -690,8 +685,8 @@ def _vec(obj, name):
 
 
 def _seen_s(obj, name):
-    ns = _get(obj, name + '_ns')
+    ns = attribute(obj, name + '_ns')
     if ns is not None:
         return int(ns) * 1e-9
-    v = _get(obj, name, 0.0)
+    v = attribute(obj, name, 0.0)
     return v.to_sec() if hasattr(v, 'to_sec') else float(v)

@@ -38,16 +38,17 @@ def label_key(name):
     return canonical_label(text).lower().replace(' ', '')
 
 
-def _get(obj, name, default=None):
+def attribute(obj, name, default=None):
+    """Field ``name`` of a map object given as a dict (document) or an object."""
     if isinstance(obj, dict):
         return obj.get(name, default)
     return getattr(obj, name, default)
 
 
 def object_id(obj):
-    value = _get(obj, 'id')
+    value = attribute(obj, 'id')
     if value is None:
-        value = _get(obj, 'object_id')
+        value = attribute(obj, 'object_id')
     return None if value is None else int(value)
 
 
@@ -62,7 +63,7 @@ def _vec3(value, what):
 
 
 def position_of(obj):
-    return _vec3(_get(obj, 'position'), 'position')
+    return _vec3(attribute(obj, 'position'), 'position')
 
 
 def parse_point(point):
@@ -77,7 +78,7 @@ def parse_point(point):
 
 
 def _live(objects, include_removed):
-    return [o for o in objects if include_removed or not _get(o, 'removed', False)]
+    return [o for o in objects if include_removed or not attribute(o, 'removed', False)]
 
 
 def _check_label(objects, label, known_labels, what='label'):
@@ -85,9 +86,9 @@ def _check_label(objects, label, known_labels, what='label'):
     if not str(label).strip():
         raise QueryError('%s is empty' % what)
     key = label_key(label)
-    known = {label_key(_get(o, 'label', '')) for o in objects} | {label_key(n) for n in known_labels}
+    known = {label_key(attribute(o, 'label', '')) for o in objects} | {label_key(n) for n in known_labels}
     if key not in known:
-        in_map = sorted({str(_get(o, 'label', '')) for o in objects})
+        in_map = sorted({str(attribute(o, 'label', '')) for o in objects})
         raise QueryError('unknown %s %r: no object in the map has it and the detector does not '
                          'know it (labels in the map: %s)'
                          % (what, label, ', '.join(in_map) if in_map else 'none, the map is empty'))
@@ -117,7 +118,7 @@ def _check_radius(radius):
 
 
 def _with_label(objects, key):
-    return [o for o in objects if key is None or label_key(_get(o, 'label', '')) == key]
+    return [o for o in objects if key is None or label_key(attribute(o, 'label', '')) == key]
 
 
 def _sorted_by_distance(objects, dists, limit):
