@@ -6,6 +6,7 @@ input_width: 416              # network input, a multiple of 32; 416x320 fits 4:
 input_height: 320
 confidence_threshold: 0.35    # objectness x class probability (the thesis value)
 nms_iou: 0.45                 # boxes of one class overlapping more than this are merged
+cross_class_nms_iou: 0.7      # of boxes of different classes overlapping more than this only the best stays; 1 = keep all (darknet)
 threads: 2                    # onnxruntime threads
 classes: []                   # report only these classes (darknet or COCO spellings); [] = all
 exclude_classes: []           # never report these classes

@@ -53,7 +53,7 @@ def test_matches_libdarknet_on_real_photos(reference, size):
     network_predict, get_network_boxes, do_nms_sort): same classes, corners within 3 px,
     scores within 0.02."""
     threshold = 0.35
-    detector = Detector(input_size=size, conf_threshold=threshold, threads=2)
+    detector = Detector(input_size=size, conf_threshold=threshold, cross_class_nms_iou=1.0, threads=2)
     reference.resize(*size)
     compared = 0
     for name in ('dog.jpg', 'person.jpg', 'horses.jpg'):
@@ -123,6 +123,23 @@ def test_recorded_desk_frames():
         found |= labels(detector.detect(rgb))
     # an office desk: monitors, keyboards, a laptop
     assert {'tvmonitor', 'keyboard'} <= found
+
+
+def test_one_label_per_box_on_a_recorded_frame():
+    """Frame 190 of fr1/desk: YOLOv3-tiny's independent class scores give the monitor's
+    box as both tvmonitor and laptop; the class-agnostic pass keeps the better one."""
+    rgb = load_rgb(read_frames(shared_data('tum_fr1_desk'))[190].rgb_path)
+    every_label = Detector(cross_class_nms_iou=1.0).detect(rgb)
+    twins = [(a, b) for i, a in enumerate(every_label) for b in every_label[i + 1:]
+             if a.label != b.label and iou(a[2:6], b[2:6]) > 0.95]
+    assert twins and {twins[0][0].label, twins[0][1].label} == {'tvmonitor', 'laptop'}
+    best, worse = twins[0]                      # best score first
+    ours = Detector().detect(rgb)
+    assert best in ours and worse not in ours
+    assert [d for d in every_label if d is not worse and all(d is not w for _, w in twins)] == ours
+    assert all(iou(a[2:6], b[2:6]) <= 0.7 for i, a in enumerate(ours) for b in ours[i + 1:])
+    with pytest.raises(DetectorError, match='cross_class_nms_iou'):
+        Detector(cross_class_nms_iou=0)
 
 
 # --- ultralytics layouts ----------------------------------------------------------------------

@@ -13,7 +13,8 @@ class_id)] in image pixels. Models:
 
 Pre-processing is darknet's letterbox (aspect kept, grey border) with darknet's
 own bilinear sampling, so the results match darknet's; class-wise greedy NMS as
-darknet's ``do_nms_sort``.
+darknet's ``do_nms_sort``, then a class-agnostic pass that keeps one label per box
+(darknet reports every class above the threshold for one box).
 """
 import ast
 import json
@@ -254,10 +255,13 @@ class Detector:
     names: class names file (one per line); default: names stored in the model, else
     ``coco.names`` beside the model. input_size: (width, height), multiples of the model
     stride (32). classes / exclude_classes: allow / deny lists of class names.
+    cross_class_nms_iou: boxes of different classes overlapping by more than this IoU
+    are one box with two labels; only the best scored stays (1: keep all, as darknet).
     """
 
     def __init__(self, model=DEFAULT_MODEL, weights=None, names=None, input_size=(416, 320),
-                 conf_threshold=0.35, nms_iou=0.45, threads=2, classes=None, exclude_classes=None):
+                 conf_threshold=0.35, nms_iou=0.45, cross_class_nms_iou=0.7, threads=2, classes=None,
+                 exclude_classes=None):
         import onnx
         import onnxruntime as ort
 
@@ -309,9 +313,10 @@ class Detector:
                                 % (len(self.names), self.num_classes))
         self.conf_threshold = float(conf_threshold)
         self.nms_iou = float(nms_iou)
-        if not 0 <= self.conf_threshold < 1 or not 0 < self.nms_iou <= 1:
-            raise DetectorError('conf_threshold must be in [0, 1) and nms_iou in (0, 1], got %r, %r'
-                                % (conf_threshold, nms_iou))
+        self.cross_class_nms_iou = float(cross_class_nms_iou)
+        if not 0 <= self.conf_threshold < 1 or not 0 < self.nms_iou <= 1 or not 0 < self.cross_class_nms_iou <= 1:
+            raise DetectorError('conf_threshold must be in [0, 1), nms_iou and cross_class_nms_iou in (0, 1], '
+                                'got %r, %r, %r' % (conf_threshold, nms_iou, cross_class_nms_iou))
         self.class_mask = self._class_mask(classes, exclude_classes)
 
         opts = ort.SessionOptions()
@@ -412,6 +417,10 @@ class Detector:
         corners = np.stack([(cx - w / 2 - dx) * sx, (cy - h / 2 - dy) * sy,
                             (cx + w / 2 - dx) * sx, (cy + h / 2 - dy) * sy], axis=1)
         keep = nms(corners, s, ci, self.nms_iou)
+        if self.cross_class_nms_iou < 1:
+            # YOLOv3's class scores are independent, so one box can carry two labels
+            # (a monitor also as "laptop"); of boxes this alike only the best label stays.
+            keep = keep[nms(corners[keep], s[keep], np.zeros(keep.size, np.int64), self.cross_class_nms_iou)]
         corners = corners[keep]
         corners[:, [0, 2]] = np.clip(corners[:, [0, 2]], 0, width - 1)
         corners[:, [1, 3]] = np.clip(corners[:, [1, 3]], 0, height - 1)

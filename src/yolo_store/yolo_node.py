@@ -52,6 +52,7 @@ class YoloNode:
             input_size=(int(rospy.get_param('~input_width', 416)), int(rospy.get_param('~input_height', 320))),
             conf_threshold=float(rospy.get_param('~confidence_threshold', 0.35)),
             nms_iou=float(rospy.get_param('~nms_iou', 0.45)),
+            cross_class_nms_iou=float(rospy.get_param('~cross_class_nms_iou', 0.7)),
             threads=int(rospy.get_param('~threads', 2)),
             classes=_name_list(rospy.get_param('~classes', []), 'classes'),
             exclude_classes=_name_list(rospy.get_param('~exclude_classes', []), 'exclude_classes'))
@@ -61,8 +62,9 @@ class YoloNode:
         start = time.monotonic()
         d.detect(np.full((480, 640, 3), 127, np.uint8))  # first run allocates; keep it out of requests
         rospy.loginfo('yolo: %s model %s, %d classes, input %dx%d, threshold %.2f, NMS IoU %.2f '
-                      '(warm-up %.0f ms)', d.kind, d.model_path, len(d.names), d.in_width, d.in_height,
-                      d.conf_threshold, d.nms_iou, (time.monotonic() - start) * 1e3)
+                      'and %.2f across classes (warm-up %.0f ms)', d.kind, d.model_path, len(d.names),
+                      d.in_width, d.in_height, d.conf_threshold, d.nms_iou, d.cross_class_nms_iou,
+                      (time.monotonic() - start) * 1e3)
         self.count = 0
         self.count_lock = threading.Lock()
         self.service = rospy.Service('~detect', Detect, self.on_detect)
