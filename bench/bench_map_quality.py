@@ -19,8 +19,9 @@ orders: ``forward`` (as recorded), ``reverse``, ``every3`` (every 3rd frame, a c
     matched / mean of the two counts (1.0: the same objects whatever the order)
 
 and, for the default, the same figures without merges across classes
-(``cross_class_min_iou`` 0) and with ``min_overlap`` 0.2 and 0.5 (the rule does not
-hinge on the value).
+(``cross_class_min_iou`` 0), without hiding label twins (``label_twin_min_overlap`` 0)
+and with it at 0.3 and 0.7, and with ``min_overlap`` 0.2 and 0.5 (the rules do not
+hinge on the values).
 """
 import collections
 import itertools
@@ -109,6 +110,9 @@ def main():
     report('thesis', boxes, FusionConfig(association='thesis'))
     report('overlap', boxes, FusionConfig(association='overlap'))
     report('overlap_no_cross_class', boxes, FusionConfig(association='overlap', cross_class_min_iou=0))
+    report('overlap_no_label_twins', boxes, FusionConfig(association='overlap', label_twin_min_overlap=0))
+    for twin in (0.3, 0.7):
+        report('overlap_label_twin_%g' % twin, boxes, FusionConfig(association='overlap', label_twin_min_overlap=twin))
     for min_overlap in (0.2, 0.5):
         report('overlap_min_overlap_%g' % min_overlap, boxes,
                FusionConfig(association='overlap', min_overlap=min_overlap))

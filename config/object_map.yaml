@@ -27,6 +27,8 @@ confusable_classes:                # classes a box may merge across (the thesis'
   - [apple, orange]
 cross_class_min_iou: 0.5           # other classes still merge when the boxes coincide: intersection / union
                                    # volume >= this (a monitor the detector also calls a laptop); 0: never
+label_twin_min_overlap: 0.5        # an object in a heavier one of another class (intersection / smaller volume
+                                   # >= this), never detected in one image with it, is hidden as its label twin; 0: never
 # Markers
 marker_alpha: 0.6
 text_height: 0.06                  # m, height of the label text

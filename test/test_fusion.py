@@ -363,6 +363,92 @@ def test_cross_class_min_iou_zero_never_merges_classes_and_bad_values_are_named(
             FusionConfig(cross_class_min_iou=bad)
 
 
+def test_an_object_of_another_class_never_seen_with_a_heavier_one_in_its_place_is_hidden():
+    # A monitor seen 4 times; a "laptop" box of its lower half in two other frames:
+    # IoU 0.5 / 1 is too small to merge, but the laptop lies in the monitor's box and the
+    # two were never detected in one image: a label twin, kept but not shown.
+    monitor, half = (0.5, 0.2, 0.4), (0.5, 0.2, 0.2)
+    fused = FusedMap()
+    for i in (1, 2, 3, 4):
+        fused.update_boxes(i, [box(0, 0, 1, label='tvmonitor', size=monitor)])
+    fused.update_boxes(5, [box(0, 0, 0.9, label='laptop', size=half)])
+    fused.update_boxes(6, [box(0, 0, 0.9, label='laptop', size=half)])
+    monitor_obj, laptop = fused.objects()
+    assert (laptop.label, laptop.times_seen, fused.hidden_by(laptop)) == ('laptop', 2, monitor_obj.id)
+    assert fused.is_established(laptop) and not fused.is_confirmed(laptop)
+    assert fused.confirmed_objects() == [monitor_obj]
+    docs = {d['object_id']: d for d in fused.object_documents()}
+    assert (docs[laptop.id]['confirmed'], docs[laptop.id]['hidden_by']) == (False, monitor_obj.id)
+    assert (docs[monitor_obj.id]['confirmed'], docs[monitor_obj.id]['hidden_by']) == (True, 0)
+    # Restored from its documents, the map hides the same object.
+    restored = FusedMap.from_documents(FusionConfig(), fused.state_document(), fused.object_documents())
+    assert restored.confirmed_objects() == [monitor_obj] and restored.hidden_by(laptop) == monitor_obj.id
+    # Once the monitor leaves the map (seen empty), the laptop is shown, and take_dirty
+    # names it: its document changed though no box reached it.
+    fused.take_dirty()
+    fused.remove(monitor_obj.id)
+    assert fused.take_dirty() == {laptop.id}
+    assert fused.confirmed_objects() == [laptop] and fused.hidden_by(laptop) == 0
+    assert fused.take_dirty() == set()
+
+
+def test_objects_detected_in_one_image_are_two_objects_and_the_heavier_one_hides():
+    # A remote on a couch: inside the couch's box, but detected with it in one image.
+    couch, remote = (2.0, 0.9, 0.5), (0.15, 0.05, 0.03)
+    fused = FusedMap()
+    for i in (1, 2, 3):
+        fused.update_boxes(i, [box(0, 0, 0.5, label='couch', size=couch)])
+    fused.update_boxes(4, [box(0.3, 0, 0.5, label='remote', size=remote)])
+    fused.update_boxes(5, [box(0.3, 0, 0.5, label='remote', size=remote)])
+    couch_obj, remote_obj = fused.objects()
+    assert fused.confirmed_objects() == [couch_obj]          # close-ups only: a twin so far
+    fused.update_boxes(6, [box(0, 0, 0.5, label='couch', size=couch),
+                           box(0.3, 0, 0.5, label='remote', size=remote)])
+    couch_obj, remote_obj = fused.objects()
+    assert remote_obj.seen_with == {couch_obj.id} and couch_obj.seen_with == {remote_obj.id}
+    assert fused.confirmed_objects() == [couch_obj, remote_obj]
+    # Only the lighter object of the two is hidden: more laptop boxes than monitor boxes
+    # in the same place hide the monitor instead.
+    monitor, half = (0.5, 0.2, 0.4), (0.5, 0.2, 0.2)
+    fused = FusedMap()
+    fused.update_boxes(1, [box(0, 0, 1, label='tvmonitor', size=monitor)])
+    fused.update_boxes(2, [box(0, 0, 1, label='tvmonitor', size=monitor)])
+    for i in (3, 4, 5):
+        fused.update_boxes(i, [box(0, 0, 0.9, label='laptop', size=half)])
+    assert [o.label for o in fused.confirmed_objects()] == ['laptop']
+    # label_twin_min_overlap 0 shows both; bad values are named.
+    shown_both = FusedMap(FusionConfig(label_twin_min_overlap=0))
+    for i in (1, 2):
+        shown_both.update_boxes(i, [box(0, 0, 1, label='tvmonitor', size=monitor)])
+    for i in (3, 4, 5):
+        shown_both.update_boxes(i, [box(0, 0, 0.9, label='laptop', size=half)])
+    assert len(shown_both.confirmed_objects()) == 2
+    for bad in (-0.1, 1.5, 'half'):
+        with pytest.raises(FusionConfigError, match='label_twin_min_overlap'):
+            FusionConfig(label_twin_min_overlap=bad)
+
+
+def test_detected_together_survives_merges_under_the_merged_id():
+    fused = FusedMap()
+    # Two halves of a monitor (ids 1, 2), the second seen with a cup in front (id 3); one
+    # box of the whole monitor then merges the halves under id 1: the cup was seen with 1.
+    fused.update_boxes(1, [box(-0.15, 0, 1, label='tvmonitor', size=(0.3, 0.2, 0.4))])
+    fused.update_boxes(2, [box(0.4, 0, 1, label='tvmonitor', size=(0.3, 0.2, 0.4)),
+                           box(0, -0.3, 0.9, label='cup', size=(0.1, 0.1, 0.1))])
+    assert [sorted(o.seen_with) for o in fused.objects()] == [[], [3], [2]]
+    fused.take_dirty()
+    r = fused.update_boxes(3, [box(0.1, 0, 1, label='tvmonitor', size=(0.8, 0.2, 0.4))])
+    assert r.removed == {2}
+    monitor_obj, cup = fused.objects()
+    assert (monitor_obj.id, cup.id, monitor_obj.seen_with, cup.seen_with) == (1, 3, {3}, {1})
+    assert fused.take_dirty() == {3}            # the cup's document names its new partner
+    # The cup leaves the map (seen empty): the monitor forgets it, and merges on.
+    fused.remove(3)
+    assert fused.objects()[0].seen_with == set() and fused.take_dirty() == {1}
+    fused.update_boxes(4, [box(0.1, 0, 1, label='tvmonitor', size=(0.8, 0.2, 0.4))])
+    assert only(fused).times_seen == 4
+
+
 # ---- messages, times, bad input -----------------------------------------------------------
 
 def test_arrays_in_order_times_and_already_fused_arrays_are_skipped():
@@ -427,6 +513,9 @@ def test_incremental_updates_equal_a_full_refusion_exactly():
         i += n
     assert incremental.objects() == full.objects()          # exact float equality
     assert incremental.state_document() == full.state_document()
+    # Label twins too: the same objects hidden by the same objects.
+    assert incremental.object_documents() == full.object_documents()
+    assert any(d['hidden_by'] for d in full.object_documents())
 
 
 def test_thesis_incremental_updates_equal_a_full_refusion_exactly():
@@ -448,8 +537,30 @@ def test_restored_map_continues_exactly_like_the_uninterrupted_one():
     random.Random(2).shuffle(docs)              # a database returns documents in any order
     restored = FusedMap.from_documents(FusionConfig(), first.state_document(), docs)
     assert restored.objects() == first.objects()
+    assert restored.object_documents() == first.object_documents()
     restored.update(arrays[120:])
     assert restored.objects() == full.objects()
+    assert restored.object_documents() == full.object_documents()
+
+
+def test_removals_between_updates_and_restores_keep_twins_and_partners_consistent():
+    # Objects leave the map (seen empty, deleted) between updates; a map restored from its
+    # documents after each step goes on exactly like the uninterrupted one.
+    arrays = random_history(240, seed=11)
+    rng = random.Random(3)
+    live = FusedMap()
+    for i in range(0, len(arrays), 12):
+        live.update(arrays[i:i + 12])
+        for object_id in rng.sample(sorted(o.id for o in live.objects()), 2):
+            live.remove(object_id)
+        restored = FusedMap.from_documents(FusionConfig(), live.state_document(), live.object_documents())
+        assert restored.object_documents() == live.object_documents()
+        ids = {o.id for o in live.objects()}
+        for o in live.objects():
+            assert o.seen_with <= ids - {o.id}
+            assert all(o.id in live.get(j).seen_with for j in o.seen_with)
+            assert live.hidden_by(o) in ids | {0}
+    assert any(d['hidden_by'] for d in live.object_documents())
 
 
 def test_restore_refuses_interrupted_saves_and_other_parameters():

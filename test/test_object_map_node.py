@@ -80,6 +80,11 @@ def assert_same_objects(msgs, fused):
         assert m.shape == fused.shape_of(o)
 
 
+def stored_flags(docs):
+    """object id -> (confirmed, hidden_by, seen_with) of object documents."""
+    return {d['object_id']: (d['confirmed'], d['hidden_by'], list(d['seen_with'])) for d in docs}
+
+
 def map_ready(listener, n_objects):
     a = listener.latest()
     return a is not None and len(shown(a)) == 2 * n_objects and a
@@ -122,7 +127,7 @@ def test_map_of_real_boxes_and_the_same_markers_after_kill9_of_node_and_server(
     assert sum(o.weight for o in expected.objects()) == sum(1 for a in first for m in a.msgs
                                                             if m.label.confidence >= 0.35 and m.label.name != 'person')
     assert min(o.times_seen for o in objects) >= FusionConfig().min_times_seen
-    unconfirmed = [o.id for o in expected.objects() if o.times_seen < FusionConfig().min_times_seen]
+    unconfirmed = [o.id for o in expected.objects() if not expected.is_confirmed(o)]
     assert unconfirmed and not set(unconfirmed) & {o.id for o in objects}
 
     # Markers: one shape and one label per object, ids = object ids, colours by shape.
@@ -147,6 +152,8 @@ def test_map_of_real_boxes_and_the_same_markers_after_kill9_of_node_and_server(
     assert state['last_message_id'] == ids[-1]
     assert sorted(d['object_id'] for d in docs) == [o.id for o in expected.objects()]
     assert sorted(d['object_id'] for d in docs if not d['confirmed']) == unconfirmed
+    # Label twins hidden and shown again as the map grew are saved as such.
+    assert stored_flags(docs) == stored_flags(expected.object_documents())
 
     # kill -9 both; the restarted node restores the map without re-reading the history.
     before = {k: marker_key(m) for k, m in by_key.items()}
@@ -176,7 +183,9 @@ def test_map_of_real_boxes_and_the_same_markers_after_kill9_of_node_and_server(
     m = re.findall(r'fused (\d+) arrays through message_id \d+ .*?; (\d+) history documents read',
                    node.log()[n_log:])
     assert sum(int(a) for a, _ in m) == len(later) and int(m[-1][1]) == len(later)
-    assert_same_objects(get_objects('/t_map1/get_objects'), full_refusion(mongo_server.uri))
+    refused = full_refusion(mongo_server.uri)
+    assert_same_objects(get_objects('/t_map1/get_objects'), refused)
+    assert stored_flags(MapStore(mongo_server.uri).load()[1]) == stored_flags(refused.object_documents())
     last = wait_for(lambda: timings and timings[-1].message_id == new_ids[-1] and timings[-1], 10,
                     what='the timing of the update after the restart')
     assert last.header.stamp == max(a.header.stamp for a in later)

@@ -33,10 +33,13 @@ Beyond the thesis each object keeps confidence-weighted label votes (its label i
 the majority), boxes merge with objects of the same class or of a class listed as
 confusable (or any class when ``merge_across_classes``) by the association rule, and
 with objects of any other class only when the two boxes coincide (intersection over
-union >= ``cross_class_min_iou``: one object the detector labels two ways), object
-ids are stable,
-and the map remembers the last message it fused, so ``update`` with only the new
-messages gives exactly (bit for bit) the map a full re-fusion from scratch gives.
+union >= ``cross_class_min_iou``: one object the detector labels two ways). Objects
+remember which objects were detected in one image with them (``seen_with``); an object
+lying in a heavier object of another class (``label_twin_min_overlap``) and never
+detected with it is its *label twin* and is not confirmed (``hidden_by``). Object
+ids are stable, and the map remembers the last message it fused, so ``update`` with
+only the new messages gives exactly (bit for bit) the map a full re-fusion from
+scratch gives.
 Merges sum in object-id order, which makes the result independent of the row order
 in memory, so a map restored from its documents continues identically.
 """
@@ -51,7 +54,7 @@ from yolo_store.detector import canonical_label
 
 SHAPES = ('cube', 'sphere', 'cylinder')
 ASSOCIATIONS = ('thesis', 'overlap')
-STATE_VERSION = 1
+STATE_VERSION = 2
 # Extents below this count as this for overlap volumes: a box lifted from one point or a
 # flat object has (nearly) no volume, and a ratio of zero volumes says nothing [m].
 MIN_OVERLAP_EXTENT = 0.01
@@ -87,6 +90,10 @@ class FusionConfig:
     # Boxes and objects of classes that may not merge are still one object when their
     # intersection over union reaches this (0: never); the label votes decide its class.
     cross_class_min_iou: float = 0.5
+    # An object lying in a heavier object of another class (intersection / the smaller
+    # volume >= this) and never detected in one image with it is that object under a
+    # second label, and is hidden (0: never); detected together, they are two objects.
+    label_twin_min_overlap: float = 0.5
 
     def __post_init__(self):
         # Class names in the detector's spelling ("tv" is "tvmonitor"), as the labels are.
@@ -112,7 +119,7 @@ class FusionConfig:
             raise FusionConfigError('min_times_seen must be a whole number >= 1, got %r'
                                     % (self.min_times_seen,))
         for name in ('confidence_threshold', 'weight_increment', 'match_radius_factor', 'min_overlap',
-                     'cross_class_min_iou'):
+                     'cross_class_min_iou', 'label_twin_min_overlap'):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
                 raise FusionConfigError('%s must be a finite number, got %r' % (name, value))
@@ -125,6 +132,9 @@ class FusionConfig:
             raise FusionConfigError('min_overlap must be in (0, 1], got %r' % self.min_overlap)
         if not 0 <= self.cross_class_min_iou <= 1:
             raise FusionConfigError('cross_class_min_iou must be in [0, 1], got %r' % self.cross_class_min_iou)
+        if not 0 <= self.label_twin_min_overlap <= 1:
+            raise FusionConfigError('label_twin_min_overlap must be in [0, 1], got %r'
+                                    % self.label_twin_min_overlap)
         for shape in SHAPES:
             self.shape_scale.setdefault(shape, 1.0)
         for shape, factor in self.shape_scale.items():
@@ -198,13 +208,15 @@ class FusedObject:
     last_message_id: int
     label: str = ''
     label_share: float = 0.0
+    seen_with: set = field(default_factory=set)   # ids of objects detected in one image with it
 
     def __post_init__(self):
         self._elect()
 
     def _elect(self):
-        # Majority of the votes; a tie goes to the alphabetically first label.
-        total = sum(self.votes.values())
+        # Majority of the votes; a tie goes to the alphabetically first label. Summed in
+        # label order: a restored object's votes come in another order, the share is the same.
+        total = sum(self.votes[k] for k in sorted(self.votes))
         self.label = min(self.votes, key=lambda k: (-self.votes[k], k)) if self.votes else ''
         self.label_share = self.votes[self.label] / total if total > 0 else 0.0
 
@@ -218,6 +230,7 @@ class FusedObject:
             'weight': self.weight, 'times_seen': self.times_seen,
             'first_seen_ns': self.first_seen_ns, 'last_seen_ns': self.last_seen_ns,
             'first_message_id': self.first_message_id, 'last_message_id': self.last_message_id,
+            'seen_with': sorted(self.seen_with),
         }
 
     @classmethod
@@ -231,7 +244,8 @@ class FusedObject:
                    times_seen=int(doc['times_seen']),
                    first_seen_ns=int(doc['first_seen_ns']), last_seen_ns=int(doc['last_seen_ns']),
                    first_message_id=int(doc['first_message_id']),
-                   last_message_id=int(doc['last_message_id']))
+                   last_message_id=int(doc['last_message_id']),
+                   seen_with={int(i) for i in doc['seen_with']})
 
 
 def _stamp_ns(header):
@@ -339,15 +353,26 @@ class FusedMap:
         self._row_labels = np.empty(64, dtype=np.int64)
         self._label_codes = {}
         self._mergeable = {}
+        self._hidden_by = {}                 # id -> id of the heavier object it is a label twin of
+        self._dirty = set()                  # ids whose documents changed beside the update's own
+
 
     # ---- reading -------------------------------------------------------------------
     def objects(self):
         """All objects, ordered by id (confirmed or not)."""
         return [self._objects[i] for i in sorted(self._objects)]
 
-    def is_confirmed(self, obj):
-        """Seen at least min_times_seen times: shown and answered with."""
+    def is_established(self, obj):
+        """Seen at least min_times_seen times."""
         return obj.times_seen >= self.config.min_times_seen
+
+    def hidden_by(self, obj):
+        """The id of the object this one is a label twin of, 0 when none."""
+        return self._hidden_by.get(obj.id, 0)
+
+    def is_confirmed(self, obj):
+        """Established and not a label twin: shown and answered with."""
+        return self.is_established(obj) and obj.id not in self._hidden_by
 
     def confirmed_objects(self):
         """The objects the map shows (markers, ``get_objects``, queries), ordered by id."""
@@ -395,6 +420,12 @@ class FusedMap:
             result.boxes += 1
             result.removed = (result.removed | gone) - {kept}
             result.changed = (result.changed - gone) | {kept}
+            # Objects detected in one image are different objects.
+            obj = self._objects[kept]
+            for other in result.changed - {kept}:
+                obj.seen_with.add(other)
+                self._objects[other].seen_with.add(kept)
+        self._refresh_hidden(result.changed, result.removed)
         self.last_message_id = message_id
         self.arrays_fused += 1
         self.boxes_fused += result.boxes
@@ -457,12 +488,12 @@ class FusedMap:
         ids = self._matches(box.centre, box.size, box.label)
         if self.config.association == 'overlap' and len(ids) > 1:
             # One box is one object: it joins its best match and the matches that are
-            # tentative or one object with the best; two confirmed objects apart from
+            # tentative or one object with the best; two established objects apart from
             # each other stay apart (a box spanning two monitors does not fuse them).
             best = self._best_of(box, ids)
             b = self._objects[best]
             with_best = set(self._matches(b.position, b.size, b.label, exclude=best))
-            ids = [i for i in ids if i == best or i in with_best or not self.is_confirmed(self._objects[i])]
+            ids = [i for i in ids if i == best or i in with_best or not self.is_established(self._objects[i])]
         if not ids:
             obj = FusedObject(id=self.next_id, position=tuple(box.centre), size=tuple(box.size),
                               weight=self.config.weight_increment, votes={box.label: box.confidence},
@@ -498,16 +529,25 @@ class FusedMap:
         if box is not None:
             votes[box.label] = votes.get(box.label, 0.0) + box.confidence
             stamps = [box.stamp_ns]
+        ids = {o.id for o in parts}
+        seen_with = set().union(*(o.seen_with for o in parts)) - ids
         merged = FusedObject(id=parts[0].id, position=position, size=size, weight=weight, votes=votes,
                              times_seen=sum(o.times_seen for o in parts) + (box is not None),
                              first_seen_ns=min([o.first_seen_ns for o in parts] + stamps),
                              last_seen_ns=max([o.last_seen_ns for o in parts] + stamps),
                              first_message_id=min(o.first_message_id for o in parts),
                              last_message_id=message_id if box is not None
-                             else max(o.last_message_id for o in parts))
-        gone = {o.id for o in parts[1:]}
+                             else max(o.last_message_id for o in parts),
+                             seen_with=seen_with)
+        gone = ids - {merged.id}
         for i in gone:
-            self.remove(i)
+            self._drop(i)
+        for i in seen_with:     # their partner now has the merged object's id
+            other = self._objects[i].seen_with
+            if other & gone:
+                other -= gone
+                other.add(merged.id)
+                self._dirty.add(i)
         self._put(merged)
         return merged.id, gone
 
@@ -541,7 +581,69 @@ class FusedMap:
         self._objects[obj.id] = obj
 
     def remove(self, object_id):
-        """Take an object out of the map; returns it (None when unknown)."""
+        """Take an object out of the map; returns it (None when unknown).
+
+        Its partners forget it and the objects it hid are looked at again
+        (``take_dirty`` names the objects whose documents changed)."""
+        obj = self._drop(object_id)
+        if obj is not None:
+            for i in obj.seen_with:
+                self._objects[i].seen_with.discard(object_id)
+                self._dirty.add(i)
+            self._refresh_hidden(set(), {object_id})
+        return obj
+
+    def take_dirty(self):
+        """Ids of objects whose documents changed outside of the ids an update returned
+        (a label twin shown or hidden, a partner's id changed by a merge), since the last call."""
+        dirty, self._dirty = {i for i in self._dirty if i in self._objects}, set()
+        return dirty
+
+    # ---- label twins ---------------------------------------------------------------
+    def _twin_overlaps(self, obj):
+        """Intersection / the smaller volume of an object with each row."""
+        n = len(self._row_ids)
+        return _overlap_ratios(obj.position, obj.size, self._centres[:n], self._sizes[:n])
+
+    def _hider(self, obj):
+        """The heaviest object of another class that ``obj`` is a label twin of (0: none)."""
+        best = None
+        for r in np.flatnonzero(self._twin_overlaps(obj) >= self.config.label_twin_min_overlap):
+            other = self._objects[self._row_ids[r]]
+            if other.label != obj.label and other.weight > obj.weight and other.id not in obj.seen_with:
+                if best is None or (other.weight, -other.id) > (best.weight, -best.id):
+                    best = other
+        return best.id if best is not None else 0
+
+    def _refresh_hidden(self, changed, gone):
+        """Decide again which objects are label twins, after the objects ``changed``
+        changed and the objects ``gone`` left: those, their overlapping neighbours and the
+        objects they hid."""
+        if self.config.label_twin_min_overlap <= 0:
+            return
+        threshold = self.config.label_twin_min_overlap
+        todo = {i for i, by in self._hidden_by.items() if by in changed or by in gone}
+        for i in gone:
+            self._hidden_by.pop(i, None)
+        for i in changed:
+            obj = self._objects.get(i)
+            if obj is None:
+                continue
+            todo.add(i)
+            todo.update(self._row_ids[r] for r in np.flatnonzero(self._twin_overlaps(obj) >= threshold))
+        for i in sorted(todo):
+            obj = self._objects.get(i)
+            if obj is None:
+                continue
+            by = self._hider(obj)
+            if by != self._hidden_by.get(i, 0):
+                if by:
+                    self._hidden_by[i] = by
+                else:
+                    del self._hidden_by[i]
+                self._dirty.add(i)
+
+    def _drop(self, object_id):
         obj = self._objects.pop(object_id, None)
         if obj is None:
             return None
@@ -560,7 +662,8 @@ class FusedMap:
     # ---- persistence ---------------------------------------------------------------
     def object_document(self, object_id):
         obj = self._objects[object_id]
-        return dict(obj.to_document(self.shape_of(obj)), confirmed=self.is_confirmed(obj))
+        return dict(obj.to_document(self.shape_of(obj)), confirmed=self.is_confirmed(obj),
+                    hidden_by=self.hidden_by(obj))
 
     def object_documents(self):
         return [self.object_document(i) for i in sorted(self._objects)]
@@ -594,6 +697,12 @@ class FusedMap:
                 raise ValueError('stored object %d is newer than the stored map state '
                                  '(an interrupted save)' % obj.id)
             fused._put(obj)
+            if int(doc['hidden_by']):
+                fused._hidden_by[obj.id] = int(doc['hidden_by'])
+        # Partners and hiders that left the map after the document was saved.
+        for obj in fused._objects.values():
+            obj.seen_with = {i for i in obj.seen_with if i in fused._objects}
+        fused._refresh_hidden(set(), {by for by in fused._hidden_by.values() if by not in fused._objects})
         if len(fused) != int(state['object_count']):
             raise ValueError('stored map has %d objects, its state says %d (an interrupted save)'
                              % (len(fused), int(state['object_count'])))

@@ -17,9 +17,10 @@ threshold leave the map and are marked ``removed`` in the ``objects`` collection
 Services: ``~get_objects``, ``~query_objects`` (``yolo_store.query``),
 ``~delete_object`` and ``~clear_map`` (to ``objects_trash``).
 
-Objects seen fewer than ``min_times_seen`` times stay in the fused map and the
-``objects`` collection (``confirmed: false``) but are not drawn and not answered
-with (``_served_objects``; ``include_unconfirmed`` lets the services return them).
+Objects seen fewer than ``min_times_seen`` times, and label twins (``hidden_by``),
+stay in the fused map and the ``objects`` collection (``confirmed: false``) but are
+not drawn and not answered with (``_served_objects``; ``include_unconfirmed`` lets
+the services return them).
 
 Every change of the map goes through ``_commit``, which saves it and publishes
 the markers; services that change the map (delete, clear) and evidence steps
@@ -53,7 +54,8 @@ from yolo_store.transforms import transform_to_matrix
 
 FUSION_PARAMS = ('confidence_threshold', 'excluded_classes', 'sphere_classes', 'cylinder_classes',
                  'shape_scale', 'weight_increment', 'association', 'match_radius_factor', 'min_overlap',
-                 'min_times_seen', 'merge_across_classes', 'confusable_classes', 'cross_class_min_iou')
+                 'min_times_seen', 'merge_across_classes', 'confusable_classes', 'cross_class_min_iou',
+                 'label_twin_min_overlap')
 DB_ERRORS = (pymongo.errors.PyMongoError, OSError)
 
 
@@ -267,6 +269,8 @@ class ObjectMapNode:
     def _commit(self, result):
         """Save the changes of ``result`` (and any not saved before), then publish the markers."""
         self._pending.merge(result)
+        with self.lock:
+            self._pending.changed |= self.fused.take_dirty()   # label twins shown or hidden
         if result.changed or result.removed:
             self.publish_markers()
         if not self.persist:
