@@ -304,8 +304,11 @@ def _intersections(centre, size, centres, sizes):
     halves = np.maximum(sizes, MIN_OVERLAP_EXTENT) / 2
     c = np.asarray(centre, dtype=float)
     sides = np.minimum(c + half, centres + halves) - np.maximum(c - half, centres - halves)
-    inter = np.prod(np.clip(sides, 0.0, None), axis=1)
-    return inter, np.prod(2 * half), np.prod(2 * halves, axis=1)
+    np.maximum(sides, 0.0, out=sides)
+    # Products written out: np.prod's reduction costs more than the arithmetic here.
+    inter = sides[:, 0] * sides[:, 1] * sides[:, 2]
+    full, fulls = 2 * half, 2 * halves
+    return inter, full[0] * full[1] * full[2], fulls[:, 0] * fulls[:, 1] * fulls[:, 2]
 
 
 def _overlap_ratios(centre, size, centres, sizes):
@@ -600,48 +603,53 @@ class FusedMap:
         return dirty
 
     # ---- label twins ---------------------------------------------------------------
-    def _twin_overlaps(self, obj):
-        """Intersection / the smaller volume of an object with each row."""
+    def _near_rows(self, obj):
+        """Rows of the objects that overlap ``obj`` by label_twin_min_overlap
+        (intersection / the smaller volume), itself included."""
         n = len(self._row_ids)
-        return _overlap_ratios(obj.position, obj.size, self._centres[:n], self._sizes[:n])
+        overlaps = _overlap_ratios(obj.position, obj.size, self._centres[:n], self._sizes[:n])
+        return np.flatnonzero(overlaps >= self.config.label_twin_min_overlap)
 
-    def _hider(self, obj):
-        """The heaviest object of another class that ``obj`` is a label twin of (0: none)."""
+    def _hider(self, obj, near):
+        """The heaviest object of another class among the rows ``near`` that ``obj`` is a
+        label twin of (0: none)."""
         best = None
-        for r in np.flatnonzero(self._twin_overlaps(obj) >= self.config.label_twin_min_overlap):
+        for r in near:
             other = self._objects[self._row_ids[r]]
             if other.label != obj.label and other.weight > obj.weight and other.id not in obj.seen_with:
                 if best is None or (other.weight, -other.id) > (best.weight, -best.id):
                     best = other
         return best.id if best is not None else 0
 
+    def _set_hider(self, object_id, by):
+        if by != self._hidden_by.get(object_id, 0):
+            if by:
+                self._hidden_by[object_id] = by
+            else:
+                del self._hidden_by[object_id]
+            self._dirty.add(object_id)
+
     def _refresh_hidden(self, changed, gone):
         """Decide again which objects are label twins, after the objects ``changed``
-        changed and the objects ``gone`` left: those, their overlapping neighbours and the
-        objects they hid."""
+        changed and the objects ``gone`` left: those, their overlapping neighbours of
+        other classes and the objects they hid."""
         if self.config.label_twin_min_overlap <= 0:
             return
-        threshold = self.config.label_twin_min_overlap
         todo = {i for i, by in self._hidden_by.items() if by in changed or by in gone}
         for i in gone:
             self._hidden_by.pop(i, None)
-        for i in changed:
+        for i in sorted(changed):
             obj = self._objects.get(i)
             if obj is None:
                 continue
-            todo.add(i)
-            todo.update(self._row_ids[r] for r in np.flatnonzero(self._twin_overlaps(obj) >= threshold))
-        for i in sorted(todo):
+            near = self._near_rows(obj)
+            self._set_hider(i, self._hider(obj, near))
+            # A neighbour of the same class neither hides it nor is hidden by it.
+            todo.update(j for j in (self._row_ids[r] for r in near) if self._objects[j].label != obj.label)
+        for i in sorted(todo - set(changed)):
             obj = self._objects.get(i)
-            if obj is None:
-                continue
-            by = self._hider(obj)
-            if by != self._hidden_by.get(i, 0):
-                if by:
-                    self._hidden_by[i] = by
-                else:
-                    del self._hidden_by[i]
-                self._dirty.add(i)
+            if obj is not None:
+                self._set_hider(i, self._hider(obj, self._near_rows(obj)))
 
     def _drop(self, object_id):
         obj = self._objects.pop(object_id, None)
