@@ -449,6 +449,21 @@ def test_detected_together_survives_merges_under_the_merged_id():
     assert only(fused).times_seen == 4
 
 
+def test_forget_takes_out_the_best_matching_object_or_everything_on_clear():
+    fused = FusedMap()
+    fused.update_boxes(1, [box(0, 0, 0), box(0.35, 0, 0), box(2, 0, 0, label='bottle')])
+    a, b, bottle = fused.objects()
+    # A box over both cups is one deleted object: the best match (full overlap with both,
+    # then the nearer centre) leaves, the other cup stays.
+    assert fused.forget('delete_object', 'cup', (0.17, 0, 0), (0.6, 0.2, 0.2)) == [a]
+    assert fused.objects() == [b, bottle]
+    assert fused.forget('seen_empty', 'cup', (5, 5, 5), (0.2, 0.2, 0.2)) == []      # nothing there
+    # Another class in the cup's place (but not coinciding with it, IoU 0.125): not the cup.
+    assert fused.forget('delete_object', 'bottle', (0.35, 0, 0), (0.1, 0.1, 0.1)) == []
+    assert fused.forget('clear_map', 'cup', (5, 5, 5), (0.2, 0.2, 0.2)) == [b, bottle]
+    assert len(fused) == 0
+
+
 # ---- messages, times, bad input -----------------------------------------------------------
 
 def test_arrays_in_order_times_and_already_fused_arrays_are_skipped():

@@ -92,14 +92,31 @@ def start_pipeline(start_node, rospy_node, mongo_server, tmp_path, ns):
                          params={'cloud_topic': ns + '/cloud', 'map_frame': 'map', 'detection_mode': 'topic',
                                  'boxes_topic': ns + '/boxes', 'store_service': ns + '/database/store',
                                  'max_index_service': ns + '/database/get_max_index', 'tf_timeout': 1.0})
-    the_map = start_node('object_map_node', name=ns + '/object_map', remaps=scene.remaps(),
-                         params={'mongodb_uri': mongo_server.uri, 'cloud_topic': ns + '/cloud',
-                                 'map_frame': 'map', 'poll_rate': 10.0, 'tf_timeout': 1.0})
-    rospy_node.wait_for_service(ns + '/object_map/query_objects', 30)
+    the_map = start_map_node(start_node, rospy_node, mongo_server, scene)
     wait_for(lambda: scene.cloud_pub.get_num_connections() >= 2 and scene.boxes_pub.get_num_connections() >= 1
              and all(s.get_num_connections() > 0 for s in scene.subs[:2]), 20,
              what='nodes to connect (logs: %s %s)' % (mapping.log()[-2000:], the_map.log()[-2000:]))
     return scene, mapping, the_map
+
+
+def start_map_node(start_node, rospy_node, mongo_server, scene, **extra):
+    ns = scene.ns
+    node = start_node('object_map_node', name=ns + '/object_map', remaps=scene.remaps(),
+                      params=dict({'mongodb_uri': mongo_server.uri, 'cloud_topic': ns + '/cloud',
+                                   'map_frame': 'map', 'poll_rate': 10.0, 'tf_timeout': 1.0}, **extra))
+    rospy_node.wait_for_service(ns + '/object_map/query_objects', 30)
+    return node
+
+
+def rebuilt_map_node(start_node, rospy_node, mongo_server, scene, old):
+    """The map node stopped and started again with ``rebuild: true``, once it has fused
+    the whole history again."""
+    old.stop()
+    rospy.sleep(0.5)   # the old node's services leave the master
+    node = start_map_node(start_node, rospy_node, mongo_server, scene, rebuild=True)
+    wait_for(lambda: 'rebuild requested' in node.log() and 'through message_id %d' % len(scene.arrays)
+             in node.log(), 30, what='the rebuilt map (log: %s)' % node.log()[-3000:])
+    return node
 
 
 def objects(ns):
@@ -150,6 +167,15 @@ def test_removed_object_leaves_the_map_occluded_one_stays(start_node, rospy_node
         assert gone[0].belief == pytest.approx(doc['belief']) and gone[0].belief < 0.1
         assert sorted(o.label for o in every if not o.removed) == ['bottle', 'vase']
         assert db.message_store.count_documents({}) == 14   # the raw history stays
+        # The trash records when it left; a map rebuilt from the history (no clouds, so no
+        # evidence) lets it leave at the same message again.
+        (entry,) = db.objects_trash.find({'reason': 'seen_empty'})
+        assert entry['object_id'] == cup_id and 6 < entry['through_message_id'] <= 14
+        the_map = rebuilt_map_node(start_node, rospy_node, mongo_server, scene, the_map)
+        assert labels(ns) == ['bottle', 'vase']
+        every = rospy.ServiceProxy(ns + '/object_map/get_objects', GetObjects)(include_removed=True).objects
+        assert [(o.label, o.removed) for o in every if o.label == 'cup'] == [('cup', True)]
+        assert db.objects_trash.count_documents({}) == 1   # a replay records nothing new
     finally:
         scene.close()
 
@@ -207,8 +233,19 @@ def test_query_delete_and_clear_services(start_node, rospy_node, mongo_server, t
         r = delete(vase)
         assert not r.success and 'no object with id %d' % vase in r.message
         assert db.objects_trash.count_documents({'object_id': vase}) == 1
+        # A map rebuilt from the history (rebuild: true, or other fusion parameters) keeps
+        # the vase deleted: it leaves at the message it was deleted after.
+        the_map = rebuilt_map_node(start_node, rospy_node, mongo_server, scene, the_map)
+        assert labels(ns) == ['bottle', 'cup']
         r = rospy.ServiceProxy(ns + '/object_map/clear_map', ClearMap)()
         assert r.success and r.removed == 2 and objects(ns) == []
         assert db.objects_trash.count_documents({}) == 3 and db.objects.count_documents({'kind': 'object'}) == 0
+        assert {d['through_message_id'] for d in db.objects_trash.find()} == {3}
+        the_map = rebuilt_map_node(start_node, rospy_node, mongo_server, scene, the_map)
+        assert objects(ns) == [] and db.objects.count_documents({'kind': 'object'}) == 0
+        # What the camera sees after the clear is mapped again.
+        for _ in range(2):
+            scene.show([CUP, BOTTLE, VASE], [('cup', CUP)], mapping)
+        wait_for(lambda: labels(ns) == ['cup'], 10, what='the cup seen after the clear')
     finally:
         scene.close()

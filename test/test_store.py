@@ -13,6 +13,8 @@ import pytest
 
 from yolo_store import store as store_lib
 from yolo_store.msg import pom_Array, pom_msg
+from yolo_store.fusion import FusedMap
+from yolo_store.map_store import MapStore
 from yolo_store.server import LocalServer
 from yolo_store.store import InvalidArrayError, MessageStore, StoreDocumentError, to_document, to_message
 
@@ -256,3 +258,27 @@ def test_a_collection_with_duplicate_ids_is_used_with_a_warning(server, caplog):
     assert s.insert(make_array(1, seed=4)) == 4
     assert [d['message_id'] for d in s.iter_all()] == [3, 3, 4]
     s.close()
+
+
+def test_trash_entries_say_when_objects_left_and_replay_once_each(server):
+    maps = MapStore(server.uri, collection='o_%s' % uuid.uuid4().hex[:10])
+    fused = FusedMap()
+    fused.update_boxes(1, [])
+    docs = [{'object_id': i, 'label': 'cup', 'position': {'x': i, 'y': 0, 'z': 0},
+             'size': {'x': 0.1, 'y': 0.1, 'z': 0.1}} for i in (1, 2, 3)]
+    maps.save(fused.state_document(), docs)
+    assert maps.move_to_trash([2], reason='delete_object', through_message_id=7) == 1
+    maps.mark_removed(docs[0], removed_at=12.5, belief=0.05, through_message_id=4)
+    maps.mark_removed(docs[0], removed_at=12.5, belief=0.05, through_message_id=4)   # a retried save
+    maps.mark_removed(docs[2], removed_at=13.0, belief=0.05, through_message_id=9, record=False)
+    assert maps.move_to_trash([3], reason='clear_map', through_message_id=0) == 0    # kind removed now
+    forgotten = maps.load_forgotten()
+    assert [(d['object_id'], d['reason'], d['through_message_id']) for d in forgotten] == [
+        (1, 'seen_empty', 4), (2, 'delete_object', 7)]
+    assert [d['_id'] for d in maps.load_removed()] == [1, 3]
+    maps.drop_removed(keep_ids=[3])
+    assert [d['_id'] for d in maps.load_removed()] == [3]
+    # A replaced history: the entries stay as a record but are no longer replayed.
+    maps.retire_forgotten()
+    assert maps.load_forgotten() == [] and maps.trash.count_documents({}) == 3
+    maps.close()

@@ -596,6 +596,18 @@ class FusedMap:
             self._refresh_hidden(set(), {object_id})
         return obj
 
+    def forget(self, reason, label, position, size):
+        """Replay an object's leaving the map (a rebuild reaching the message it left after):
+        ``clear_map`` takes every object out, anything else the one object a box of that
+        label, position and size joins best. Returns the objects taken out."""
+        if reason == 'clear_map':
+            ids = [o.id for o in self.objects()]
+        else:
+            box = Box(tuple(position), tuple(size), canonical_label(label), 1.0)
+            ids = self._matches(box.centre, box.size, box.label)
+            ids = [self._best_of(box, ids)] if ids else []
+        return [self.remove(i) for i in ids]
+
     def take_dirty(self):
         """Ids of objects whose documents changed outside of the ids an update returned
         (a label twin shown or hidden, a partner's id changed by a merge), since the last call."""

@@ -13,7 +13,11 @@ state or a wrong object count, which ``FusedMap.from_documents`` detects; the ma
 is then rebuilt from the message history, which stays the source of truth.
 
 Deleted objects (a user's delete or clear) move to ``<collection>_trash`` with the
-time they were deleted, as mongodb_store does with its trash collections.
+time they were deleted, as mongodb_store does with its trash collections; objects that
+left the map on evidence (``kind: removed`` in the collection) are also recorded there
+(reason ``seen_empty``). Each trash entry has ``through_message_id``, the last message
+the map had fused when the object left, so a map rebuilt from the history lets the same
+objects leave at the same point (``load_forgotten``).
 """
 import time
 
@@ -75,19 +79,57 @@ class MapStore:
         self.collection.delete_many({'kind': 'object', '_id': {'$nin': ids}})
         self.save(state, objects)
 
-    def move_to_trash(self, object_ids, reason=''):
+    def move_to_trash(self, object_ids, reason='', through_message_id=0):
         """Copy the objects' documents to the trash collection and delete them; returns how many."""
         object_ids = [int(i) for i in object_ids]
         docs = list(self.collection.find({'kind': 'object', '_id': {'$in': object_ids}}))
         if not docs:
             return 0
         now = time.time()
-        self.trash.bulk_write([UpdateOne({'_id': '%d@%.6f' % (d['_id'], now)},
-                                         {'$set': dict({k: v for k, v in d.items() if k != '_id'},
-                                                       deleted_at=now, reason=reason)}, upsert=True)
-                               for d in docs], ordered=True)
+        self.trash.bulk_write([self._trash_entry(d, now, reason, through_message_id) for d in docs], ordered=True)
         self.collection.delete_many({'_id': {'$in': [d['_id'] for d in docs]}})
         return len(docs)
+
+    def mark_removed(self, doc, removed_at, belief, through_message_id, record=True):
+        """An object that left the map on evidence: its document (``kind: removed``) and,
+        with ``record``, its trash entry (reason ``seen_empty``; not for a replayed removal)."""
+        fields = dict(doc, removed=True, removed_at=removed_at, belief=belief)
+        if record:
+            self.trash.bulk_write([self._trash_entry(dict(fields, _id=doc['object_id']), time.time(),
+                                                     'seen_empty', through_message_id)])
+        self.collection.replace_one({'_id': doc['object_id']}, dict(fields, _id=doc['object_id'], kind='removed'),
+                                    upsert=True)
+
+    @staticmethod
+    def _trash_entry(doc, now, reason, through_message_id):
+        return UpdateOne({'_id': '%d@%.6f' % (doc['_id'], now)},
+                         {'$set': dict({k: v for k, v in doc.items() if k != '_id'}, deleted_at=now,
+                                       reason=reason, through_message_id=int(through_message_id))}, upsert=True)
+
+    def load_forgotten(self):
+        """Trash entries that say when their object left the map, in the order they left
+        (an entry written twice by a retried save counts once)."""
+        docs = list(self.trash.find({'through_message_id': {'$gt': 0}}))
+        self.documents_read += len(docs)
+        docs.sort(key=lambda d: (int(d['through_message_id']), float(d.get('deleted_at', 0)), str(d['_id'])))
+        seen, out = set(), []
+        for d in docs:
+            key = (d.get('object_id'), int(d['through_message_id']), d.get('reason'))
+            if key not in seen:
+                seen.add(key)
+                out.append(d)
+        return out
+
+    def retire_forgotten(self):
+        """The history was replaced: the trash entries keep their record but are not
+        replayed into maps of the new history."""
+        self.trash.update_many({'through_message_id': {'$exists': True}},
+                               {'$rename': {'through_message_id': 'through_message_id_of_old_history'}})
+
+    def drop_removed(self, keep_ids=()):
+        """Delete the ``kind: removed`` documents but those of ``keep_ids`` (a rebuilt map
+        numbers its objects afresh; its trash entries bring the removals back)."""
+        self.collection.delete_many({'kind': 'removed', '_id': {'$nin': [int(i) for i in keep_ids]}})
 
     def close(self):
         self.client.close()

@@ -15,7 +15,9 @@ cloud gives negative evidence where an object's place is seen empty
 (``persistence.PersistenceTracker``); objects whose belief falls below the
 threshold leave the map and are marked ``removed`` in the ``objects`` collection.
 Services: ``~get_objects``, ``~query_objects`` (``yolo_store.query``),
-``~delete_object`` and ``~clear_map`` (to ``objects_trash``).
+``~delete_object`` and ``~clear_map`` (to ``objects_trash``). What left the map
+(deleted, cleared, seen empty) is replayed when the map is rebuilt from the history
+(``_replay_forgotten``).
 
 Objects seen fewer than ``min_times_seen`` times, and label twins (``hidden_by``),
 stay in the fused map and the ``objects`` collection (``confirmed: false``) but are
@@ -144,7 +146,8 @@ class ObjectMapNode:
             self.tracker = PersistenceTracker()
         self.frames = FrameBuffer(int(p('frame_buffer', 60)), float(p('frame_buffer_s', 5.0)))
         self._belief_changed = set()   # ids whose belief changed since the last save
-        self._marked_removed = {}      # id -> (time, belief) of objects that left the map, not yet saved
+        self._marked_removed = {}      # id -> what to save of an object that left the map on evidence
+        self._forgotten = []           # trash entries to replay as the fusion passes their message
         self.known_labels = self._known_labels(p('names', 'coco.names'))
 
         self.marker_pub = rospy.Publisher('/yolo_store/markers', MarkerArray, queue_size=1, latch=True)
@@ -162,42 +165,87 @@ class ObjectMapNode:
 
     # ---- start-up ------------------------------------------------------------------
     def restore(self):
-        """Load the stored map (or rebuild it from the history); blocks until the DB answers."""
-        if self.rebuild or not self.persist:
-            rospy.loginfo('object_map: %s; fusing the whole message history',
-                          'rebuild requested' if self.rebuild else 'persist is off')
-            self._rewrite = self.persist
+        """Load the stored map (or rebuild it from the history); blocks until the DB answers.
+
+        Objects that left the map (deleted, cleared, seen empty) after the message it was
+        fused through leave it again when the fusion passes that message
+        (``_replay_forgotten``): all of them in a rebuild, none in a stored map."""
+        if not self.persist:
+            rospy.loginfo('object_map: persist is off; fusing the whole message history')
             return
         while not rospy.is_shutdown():
             try:
                 state, docs = self.map_store.load()
                 history_top = self.history.max_index()
+                forgotten = self.map_store.load_forgotten()
                 break
             except DB_ERRORS as e:
                 rospy.logwarn_throttle(10, 'object_map: database %s not reachable (%s); retrying' % (self.uri, short_error(e)))
                 rospy.sleep(self.retry_s)
         else:
             return
+        self._rewrite = True
+        if state is not None and int(state.get('last_message_id', 0)) > history_top:
+            # Ids are assigned afresh after the history was dropped or replaced: what left
+            # the old map says nothing about the new history.
+            rospy.logwarn('object_map: the stored map was fused through message_id %s, the history ends at %d '
+                          '(history dropped or replaced); rebuilding the map from it',
+                          state.get('last_message_id'), history_top)
+            self._retire_forgotten()
+            return
+        self._forgotten = forgotten
+        if self.rebuild:
+            rospy.loginfo('object_map: rebuild requested; fusing the whole message history')
+            return
         if state is None:
             rospy.loginfo('object_map: no stored map in %s.%s; fusing the whole message history',
                           self.database, self.objects_collection)
-            self._rewrite = self.persist
             return
         try:
             fused = FusedMap.from_documents(self.config, state, docs)
-            if fused.last_message_id > history_top:
-                # Ids are assigned afresh after the history was dropped or replaced.
-                raise ValueError('it was fused through message_id %d, the history ends at %d'
-                                 % (fused.last_message_id, history_top))
         except (ValueError, KeyError, TypeError) as e:
             rospy.logwarn('object_map: stored map not usable (%s); rebuilding it from the message history', e)
-            self._rewrite = True
             return
+        self._rewrite = False
+        self._forgotten = [d for d in forgotten if int(d['through_message_id']) > fused.last_message_id]
         with self.lock:
             self.fused = fused
             self.tracker.restore(docs)
         rospy.loginfo('object_map: restored %d objects fused through message_id %d from %s.%s',
                       len(fused), fused.last_message_id, self.database, self.objects_collection)
+
+    def _retire_forgotten(self):
+        self._forgotten = []
+        try:
+            self.map_store.retire_forgotten()
+        except DB_ERRORS as e:
+            rospy.logwarn('object_map: could not mark the trash entries of the old history (%s)', short_error(e))
+
+    def _replay_forgotten(self, before, result):
+        """Objects that left the map after a message before ``before`` leave it again (as
+        the fusion passes that message in a rebuild); adds them to ``result.removed``."""
+        gone = set()
+        while self._forgotten and int(self._forgotten[0]['through_message_id']) < before:
+            doc = self._forgotten.pop(0)
+            try:
+                p, s = doc['position'], doc['size']
+                objs = self.fused.forget(str(doc.get('reason', '')), str(doc['label']),
+                                         (float(p['x']), float(p['y']), float(p['z'])),
+                                         (float(s['x']), float(s['y']), float(s['z'])))
+            except (KeyError, TypeError, ValueError) as e:
+                rospy.logwarn('object_map: trash entry %r is unreadable (%s); not replayed', doc.get('_id'), e)
+                continue
+            for obj in objs:
+                gone.add(obj.id)
+                if doc.get('reason') == 'seen_empty':
+                    self._marked_removed[obj.id] = dict(
+                        doc=dict(obj.to_document(self.fused.shape_of(obj)), confirmed=False, hidden_by=0),
+                        removed_at=doc.get('removed_at', 0.0), belief=doc.get('belief', 0.0),
+                        through=doc['through_message_id'], record=False)
+        if gone:
+            self.tracker.forget(gone)
+            # Removed ones keep their document (kind "removed"); deleted ones lose it.
+            result.merge(UpdateResult(removed=gone - set(self._marked_removed)))
 
     # ---- the update loop -----------------------------------------------------------
     def read_new_arrays(self):
@@ -226,6 +274,9 @@ class ObjectMapNode:
                     self.fused = FusedMap(self.config)
                     self._pending = UpdateResult()
                     self._rewrite = self.persist
+                    self._marked_removed.clear()
+                    if self.persist:
+                        self._retire_forgotten()
                 self.publish_markers()
                 return self.max_arrays_per_update   # read the new history at once
         if not arrays:
@@ -235,10 +286,12 @@ class ObjectMapNode:
         with self.lock:
             result = UpdateResult()
             for array in arrays:  # one at a time: the evidence step needs each array's matches
+                self._replay_forgotten(int(array.message_id), result)
                 one = self.fused.update([array])
                 result.merge(one)
                 if one.arrays:
                     self._evidence(array, one)
+            self._replay_forgotten(self.fused.last_message_id + 1, result)
         t_fused = time.perf_counter()
         for message_id, problem in result.problems[:20]:
             rospy.logwarn('object_map: message_id %d: %s (box left out)', message_id, problem)
@@ -289,10 +342,10 @@ class ObjectMapNode:
             removed = sorted(self._pending.removed)
             marked = dict(self._marked_removed)
         try:
-            for object_id, (t, belief) in sorted(marked.items()):
-                self.map_store.collection.update_one(
-                    {'_id': object_id, 'kind': 'object'},
-                    {'$set': {'kind': 'removed', 'removed': True, 'removed_at': t, 'belief': belief}})
+            if self._rewrite:
+                self.map_store.drop_removed()   # a rebuilt map numbers its objects afresh
+            for object_id, m in sorted(marked.items()):
+                self.map_store.mark_removed(m['doc'], m['removed_at'], m['belief'], m['through'], record=m['record'])
             if self._rewrite:
                 self.map_store.replace_all(state, docs)
             else:
@@ -337,8 +390,10 @@ class ObjectMapNode:
         ids = [o.id for o in objects]
         self._belief_changed |= {ids[j] for j in vis.evidence.nonzero()[0]}
         for object_id in gone:
+            doc = dict(self.fused.object_document(object_id), **self.tracker.document_fields(self.fused.get(object_id)))
             obj = self.fused.remove(object_id)
-            self._marked_removed[object_id] = (frame.t, gone[object_id])
+            self._marked_removed[object_id] = dict(doc=doc, removed_at=frame.t, belief=gone[object_id],
+                                                   through=self.fused.last_message_id, record=True)
             rospy.loginfo('object_map: object %d (%s at %.2f %.2f %.2f) left the map: its place was seen empty',
                           object_id, obj.label, *obj.position)
         if gone:
@@ -408,7 +463,7 @@ class ObjectMapNode:
         """Move objects to the trash collection, then out of the map; returns (count, error text)."""
         if self.persist:
             try:
-                self.map_store.move_to_trash(ids, reason=reason)
+                self.map_store.move_to_trash(ids, reason=reason, through_message_id=self.fused.last_message_id)
             except DB_ERRORS as e:
                 return 0, 'database not reachable (%s): nothing deleted' % short_error(e)
         for object_id in ids:
