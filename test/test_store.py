@@ -275,6 +275,7 @@ def test_trash_entries_say_when_objects_left_and_replay_once_each(server):
     forgotten = maps.load_forgotten()
     assert [(d['object_id'], d['reason'], d['through_message_id']) for d in forgotten] == [
         (1, 'seen_empty', 4), (2, 'delete_object', 7)]
+    assert [d['object_id'] for d in maps.load_forgotten(after=4)] == [2]   # what left after message 4
     assert [d['_id'] for d in maps.load_removed()] == [1, 3]
     maps.drop_removed(keep_ids=[3])
     assert [d['_id'] for d in maps.load_removed()] == [3]

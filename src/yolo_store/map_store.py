@@ -44,6 +44,7 @@ class MapStore:
         self.collection.create_index([('kind', pymongo.ASCENDING), ('label', pymongo.ASCENDING)])
         self.collection.create_index([('kind', pymongo.ASCENDING), ('last_seen_ns', pymongo.ASCENDING)])
         self.trash.create_index([('deleted_at', pymongo.ASCENDING)])
+        self.trash.create_index([('through_message_id', pymongo.ASCENDING)])
         self._indexed = True
 
     def load(self):
@@ -106,10 +107,11 @@ class MapStore:
                          {'$set': dict({k: v for k, v in doc.items() if k != '_id'}, deleted_at=now,
                                        reason=reason, through_message_id=int(through_message_id))}, upsert=True)
 
-    def load_forgotten(self):
-        """Trash entries that say when their object left the map, in the order they left
-        (an entry written twice by a retried save counts once)."""
-        docs = list(self.trash.find({'through_message_id': {'$gt': 0}}))
+    def load_forgotten(self, after=0):
+        """Trash entries of objects that left the map after message ``after``, in the order
+        they left (an entry written twice by a retried save counts once)."""
+        self.ensure_indexes()
+        docs = list(self.trash.find({'through_message_id': {'$gt': int(after)}}))
         self.documents_read += len(docs)
         docs.sort(key=lambda d: (int(d['through_message_id']), float(d.get('deleted_at', 0)), str(d['_id'])))
         seen, out = set(), []

@@ -173,17 +173,10 @@ class ObjectMapNode:
         if not self.persist:
             rospy.loginfo('object_map: persist is off; fusing the whole message history')
             return
-        while not rospy.is_shutdown():
-            try:
-                state, docs = self.map_store.load()
-                history_top = self.history.max_index()
-                forgotten = self.map_store.load_forgotten()
-                break
-            except DB_ERRORS as e:
-                rospy.logwarn_throttle(10, 'object_map: database %s not reachable (%s); retrying' % (self.uri, short_error(e)))
-                rospy.sleep(self.retry_s)
-        else:
+        loaded = self._until_db_answers(lambda: (self.map_store.load(), self.history.max_index()))
+        if loaded is None:
             return
+        (state, docs), history_top = loaded
         self._rewrite = True
         if state is not None and int(state.get('last_message_id', 0)) > history_top:
             # Ids are assigned afresh after the history was dropped or replaced: what left
@@ -193,26 +186,43 @@ class ObjectMapNode:
                           state.get('last_message_id'), history_top)
             self._retire_forgotten()
             return
-        self._forgotten = forgotten
         if self.rebuild:
             rospy.loginfo('object_map: rebuild requested; fusing the whole message history')
+            self._forgotten = self._load_forgotten(0)
             return
         if state is None:
             rospy.loginfo('object_map: no stored map in %s.%s; fusing the whole message history',
                           self.database, self.objects_collection)
+            self._forgotten = self._load_forgotten(0)
             return
         try:
             fused = FusedMap.from_documents(self.config, state, docs)
         except (ValueError, KeyError, TypeError) as e:
             rospy.logwarn('object_map: stored map not usable (%s); rebuilding it from the message history', e)
+            self._forgotten = self._load_forgotten(0)
             return
+        # The stored map has let go of what left it; only what left after it was saved
+        # (an interrupted save) is still to replay.
         self._rewrite = False
-        self._forgotten = [d for d in forgotten if int(d['through_message_id']) > fused.last_message_id]
+        self._forgotten = self._load_forgotten(fused.last_message_id)
         with self.lock:
             self.fused = fused
             self.tracker.restore(docs)
         rospy.loginfo('object_map: restored %d objects fused through message_id %d from %s.%s',
                       len(fused), fused.last_message_id, self.database, self.objects_collection)
+
+    def _until_db_answers(self, read):
+        """``read()``, tried again while the database is away; None at shutdown."""
+        while not rospy.is_shutdown():
+            try:
+                return read()
+            except DB_ERRORS as e:
+                rospy.logwarn_throttle(10, 'object_map: database %s not reachable (%s); retrying' % (self.uri, short_error(e)))
+                rospy.sleep(self.retry_s)
+        return None
+
+    def _load_forgotten(self, after):
+        return self._until_db_answers(lambda: self.map_store.load_forgotten(after)) or []
 
     def _retire_forgotten(self):
         self._forgotten = []
