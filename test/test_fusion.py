@@ -449,19 +449,18 @@ def test_detected_together_survives_merges_under_the_merged_id():
     assert only(fused).times_seen == 4
 
 
-def test_forget_takes_out_the_best_matching_object_or_everything_on_clear():
+def test_left_again_is_the_best_matching_object_or_everything_on_clear():
     fused = FusedMap()
     fused.update_boxes(1, [box(0, 0, 0), box(0.35, 0, 0), box(2, 0, 0, label='bottle')])
     a, b, bottle = fused.objects()
     # A box over both cups is one deleted object: the best match (full overlap with both,
     # then the nearer centre) leaves, the other cup stays.
-    assert fused.forget('delete_object', 'cup', (0.17, 0, 0), (0.6, 0.2, 0.2)) == [a]
-    assert fused.objects() == [b, bottle]
-    assert fused.forget('seen_empty', 'cup', (5, 5, 5), (0.2, 0.2, 0.2)) == []      # nothing there
+    assert fused.left_again('delete_object', 'cup', (0.17, 0, 0), (0.6, 0.2, 0.2)) == [a.id]
+    assert fused.left_again('seen_empty', 'cup', (5, 5, 5), (0.2, 0.2, 0.2)) == []      # nothing there
     # Another class in the cup's place (but not coinciding with it, IoU 0.125): not the cup.
-    assert fused.forget('delete_object', 'bottle', (0.35, 0, 0), (0.1, 0.1, 0.1)) == []
-    assert fused.forget('clear_map', 'cup', (5, 5, 5), (0.2, 0.2, 0.2)) == [b, bottle]
-    assert len(fused) == 0
+    assert fused.left_again('delete_object', 'bottle', (0.35, 0, 0), (0.1, 0.1, 0.1)) == []
+    assert fused.left_again('clear_map', 'cup', (5, 5, 5), (0.2, 0.2, 0.2)) == [a.id, b.id, bottle.id]
+    assert len(fused) == 3                      # it only names them
 
 
 # ---- messages, times, bad input -----------------------------------------------------------

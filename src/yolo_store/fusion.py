@@ -359,7 +359,6 @@ class FusedMap:
         self._hidden_by = {}                 # id -> id of the heavier object it is a label twin of
         self._dirty = set()                  # ids whose documents changed beside the update's own
 
-
     # ---- reading -------------------------------------------------------------------
     def objects(self):
         """All objects, ordered by id (confirmed or not)."""
@@ -596,17 +595,15 @@ class FusedMap:
             self._refresh_hidden(set(), {object_id})
         return obj
 
-    def forget(self, reason, label, position, size):
-        """Replay an object's leaving the map (a rebuild reaching the message it left after):
-        ``clear_map`` takes every object out, anything else the one object a box of that
-        label, position and size joins best. Returns the objects taken out."""
+    def left_again(self, reason, label, position, size):
+        """The ids of the objects that leave when an object's leaving is replayed (a
+        rebuild reaching the message it left after): for ``clear_map`` every object,
+        otherwise the one object a box of that label, position and size joins best."""
         if reason == 'clear_map':
-            ids = [o.id for o in self.objects()]
-        else:
-            box = Box(tuple(position), tuple(size), canonical_label(label), 1.0)
-            ids = self._matches(box.centre, box.size, box.label)
-            ids = [self._best_of(box, ids)] if ids else []
-        return [self.remove(i) for i in ids]
+            return [o.id for o in self.objects()]
+        box = Box(tuple(position), tuple(size), canonical_label(label), 1.0)
+        ids = self._matches(box.centre, box.size, box.label)
+        return [self._best_of(box, ids)] if ids else []
 
     def take_dirty(self):
         """Ids of objects whose documents changed outside of the ids an update returned

@@ -239,19 +239,19 @@ class ObjectMapNode:
             doc = self._forgotten.pop(0)
             try:
                 p, s = doc['position'], doc['size']
-                objs = self.fused.forget(str(doc.get('reason', '')), str(doc['label']),
-                                         (float(p['x']), float(p['y']), float(p['z'])),
-                                         (float(s['x']), float(s['y']), float(s['z'])))
+                ids = self.fused.left_again(str(doc.get('reason', '')), str(doc['label']),
+                                            (float(p['x']), float(p['y']), float(p['z'])),
+                                            (float(s['x']), float(s['y']), float(s['z'])))
             except (KeyError, TypeError, ValueError) as e:
                 rospy.logwarn('object_map: trash entry %r is unreadable (%s); not replayed', doc.get('_id'), e)
                 continue
-            for obj in objs:
-                gone.add(obj.id)
+            for object_id in ids:
+                gone.add(object_id)
                 if doc.get('reason') == 'seen_empty':
-                    self._marked_removed[obj.id] = dict(
-                        doc=dict(obj.to_document(self.fused.shape_of(obj)), confirmed=False, hidden_by=0),
-                        removed_at=doc.get('removed_at', 0.0), belief=doc.get('belief', 0.0),
-                        through=doc['through_message_id'], record=False)
+                    self._remove_seen_empty(object_id, doc.get('removed_at', 0.0), doc.get('belief', 0.0),
+                                            doc['through_message_id'], record=False)
+                else:
+                    self.fused.remove(object_id)
         if gone:
             self.tracker.forget(gone)
             # Removed ones keep their document (kind "removed"); deleted ones lose it.
@@ -400,14 +400,19 @@ class ObjectMapNode:
         ids = [o.id for o in objects]
         self._belief_changed |= {ids[j] for j in vis.evidence.nonzero()[0]}
         for object_id in gone:
-            doc = dict(self.fused.object_document(object_id), **self.tracker.document_fields(self.fused.get(object_id)))
-            obj = self.fused.remove(object_id)
-            self._marked_removed[object_id] = dict(doc=doc, removed_at=frame.t, belief=gone[object_id],
-                                                   through=self.fused.last_message_id, record=True)
+            obj = self._remove_seen_empty(object_id, frame.t, gone[object_id], self.fused.last_message_id)
             rospy.loginfo('object_map: object %d (%s at %.2f %.2f %.2f) left the map: its place was seen empty',
                           object_id, obj.label, *obj.position)
         if gone:
             self.publish_markers()
+
+    def _remove_seen_empty(self, object_id, removed_at, belief, through_message_id, record=True):
+        """Take an object out of the map whose place was seen empty, its document kept to
+        be saved as ``kind: removed`` (with ``record``, also a trash entry to replay)."""
+        doc = dict(self.fused.object_document(object_id), **self.tracker.document_fields(self.fused.get(object_id)))
+        self._marked_removed[object_id] = dict(doc=doc, removed_at=removed_at, belief=belief,
+                                               through=through_message_id, record=record)
+        return self.fused.remove(object_id)
 
     def _known_labels(self, names):
         try:
