@@ -277,8 +277,8 @@ def test_trash_entries_say_when_objects_left_and_replay_once_each(server):
         (1, 'seen_empty', 4), (2, 'delete_object', 7)]
     assert [d['object_id'] for d in maps.load_forgotten(after=4)] == [2]   # what left after message 4
     assert [d['_id'] for d in maps.load_removed()] == [1, 3]
-    maps.drop_removed(keep_ids=[3])
-    assert [d['_id'] for d in maps.load_removed()] == [3]
+    maps.drop_removed()
+    assert maps.load_removed() == [] and maps.collection.count_documents({'kind': 'state'}) == 1
     # A replaced history: the entries stay as a record but are no longer replayed.
     maps.retire_forgotten()
     assert maps.load_forgotten() == [] and maps.trash.count_documents({}) == 3

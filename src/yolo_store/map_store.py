@@ -128,10 +128,10 @@ class MapStore:
         self.trash.update_many({'through_message_id': {'$exists': True}},
                                {'$rename': {'through_message_id': 'through_message_id_of_old_history'}})
 
-    def drop_removed(self, keep_ids=()):
-        """Delete the ``kind: removed`` documents but those of ``keep_ids`` (a rebuilt map
-        numbers its objects afresh; its trash entries bring the removals back)."""
-        self.collection.delete_many({'kind': 'removed', '_id': {'$nin': [int(i) for i in keep_ids]}})
+    def drop_removed(self):
+        """Delete the ``kind: removed`` documents (a rebuilt map numbers its objects afresh;
+        its trash entries bring the removals back)."""
+        self.collection.delete_many({'kind': 'removed'})
 
     def close(self):
         self.client.close()

@@ -186,25 +186,24 @@ class ObjectMapNode:
                           state.get('last_message_id'), history_top)
             self._retire_forgotten()
             return
+        fused = None
         if self.rebuild:
             rospy.loginfo('object_map: rebuild requested; fusing the whole message history')
-            self._forgotten = self._load_forgotten(0)
-            return
-        if state is None:
+        elif state is None:
             rospy.loginfo('object_map: no stored map in %s.%s; fusing the whole message history',
                           self.database, self.objects_collection)
-            self._forgotten = self._load_forgotten(0)
+        else:
+            try:
+                fused = FusedMap.from_documents(self.config, state, docs)
+            except (ValueError, KeyError, TypeError) as e:
+                rospy.logwarn('object_map: stored map not usable (%s); rebuilding it from the message history', e)
+        # A rebuild replays all that left the map; a stored map has let go of it, and only
+        # what left after it was saved (an interrupted save) is still to replay.
+        after = fused.last_message_id if fused is not None else 0
+        self._forgotten = self._until_db_answers(lambda: self.map_store.load_forgotten(after)) or []
+        if fused is None:
             return
-        try:
-            fused = FusedMap.from_documents(self.config, state, docs)
-        except (ValueError, KeyError, TypeError) as e:
-            rospy.logwarn('object_map: stored map not usable (%s); rebuilding it from the message history', e)
-            self._forgotten = self._load_forgotten(0)
-            return
-        # The stored map has let go of what left it; only what left after it was saved
-        # (an interrupted save) is still to replay.
         self._rewrite = False
-        self._forgotten = self._load_forgotten(fused.last_message_id)
         with self.lock:
             self.fused = fused
             self.tracker.restore(docs)
@@ -220,9 +219,6 @@ class ObjectMapNode:
                 rospy.logwarn_throttle(10, 'object_map: database %s not reachable (%s); retrying' % (self.uri, short_error(e)))
                 rospy.sleep(self.retry_s)
         return None
-
-    def _load_forgotten(self, after):
-        return self._until_db_answers(lambda: self.map_store.load_forgotten(after)) or []
 
     def _retire_forgotten(self):
         self._forgotten = []
