@@ -428,6 +428,33 @@ def test_objects_detected_in_one_image_are_two_objects_and_the_heavier_one_hides
             FusionConfig(label_twin_min_overlap=bad)
 
 
+def test_label_twins_of_equal_weight_show_the_more_confident_then_the_older():
+    # A carton seen twice as "bottle" and twice as "cup" in its place: weights count
+    # detections, so both weigh 2; one of them is shown, not both.
+    carton, upper = (0.12, 0.12, 0.13), (0.11, 0.11, 0.09)
+
+    def fused_with(cup_conf, bottle_conf):
+        fused = FusedMap()
+        fused.update_boxes(1, [box(0, 0, 0.86, label='bottle', conf=bottle_conf, size=carton)])
+        fused.update_boxes(2, [box(0, 0, 0.82, label='cup', conf=cup_conf, size=upper)])
+        fused.update_boxes(3, [box(0, 0, 0.86, label='bottle', conf=bottle_conf, size=carton)])
+        fused.update_boxes(4, [box(0, 0, 0.82, label='cup', conf=cup_conf, size=upper)])
+        bottle, cup = fused.objects()
+        assert (bottle.label, cup.label, bottle.weight, cup.weight) == ('bottle', 'cup', 2, 2)
+        return fused, bottle, cup
+
+    fused, bottle, cup = fused_with(cup_conf=0.7, bottle_conf=0.5)
+    assert fused.confirmed_objects() == [cup] and fused.hidden_by(bottle) == cup.id
+    fused, bottle, cup = fused_with(cup_conf=0.5, bottle_conf=0.7)
+    assert fused.confirmed_objects() == [bottle] and fused.hidden_by(cup) == bottle.id
+    # The same confidence too: the older object (the first bottle) is shown.
+    fused, bottle, cup = fused_with(cup_conf=0.6, bottle_conf=0.6)
+    assert bottle.id < cup.id
+    assert fused.confirmed_objects() == [bottle] and fused.hidden_by(cup) == bottle.id
+    restored = FusedMap.from_documents(FusionConfig(), fused.state_document(), fused.object_documents())
+    assert restored.confirmed_objects() == [bottle] and restored.hidden_by(cup) == bottle.id
+
+
 def test_detected_together_survives_merges_under_the_merged_id():
     fused = FusedMap()
     # Two halves of a monitor (ids 1, 2), the second seen with a cup in front (id 3); one

@@ -35,8 +35,9 @@ confusable (or any class when ``merge_across_classes``) by the association rule,
 with objects of any other class only when the two boxes coincide (intersection over
 union >= ``cross_class_min_iou``: one object the detector labels two ways). Objects
 remember which objects were detected in one image with them (``seen_with``); an object
-lying in a heavier object of another class (``label_twin_min_overlap``) and never
-detected with it is its *label twin* and is not confirmed (``hidden_by``). Object
+lying in a heavier object of another class (``label_twin_min_overlap``; equal weights:
+the more confident, then the older) and never detected with it is its *label twin* and
+is not confirmed (``hidden_by``). Object
 ids are stable, and the map remembers the last message it fused, so ``update`` with
 only the new messages gives exactly (bit for bit) the map a full re-fusion from
 scratch gives.
@@ -54,7 +55,7 @@ from yolo_store.detector import canonical_label
 
 SHAPES = ('cube', 'sphere', 'cylinder')
 ASSOCIATIONS = ('thesis', 'overlap')
-STATE_VERSION = 2
+STATE_VERSION = 3  # 3: label twins of equal weight, one of them hidden
 # Extents below this count as this for overlap volumes: a box lifted from one point or a
 # flat object has (nearly) no volume, and a ratio of zero volumes says nothing [m].
 MIN_OVERLAP_EXTENT = 0.01
@@ -216,7 +217,7 @@ class FusedObject:
     def _elect(self):
         # Majority of the votes; a tie goes to the alphabetically first label. Summed in
         # label order: a restored object's votes come in another order, the share is the same.
-        total = sum(self.votes[k] for k in sorted(self.votes))
+        total = self.vote_total = sum(self.votes[k] for k in sorted(self.votes))
         self.label = min(self.votes, key=lambda k: (-self.votes[k], k)) if self.votes else ''
         self.label_share = self.votes[self.label] / total if total > 0 else 0.0
 
@@ -619,14 +620,21 @@ class FusedMap:
         overlaps = _overlap_ratios(obj.position, obj.size, self._centres[:n], self._sizes[:n])
         return np.flatnonzero(overlaps >= self.config.label_twin_min_overlap)
 
+    @staticmethod
+    def _precedence(obj):
+        # Weights count detections, so label twins often weigh the same: then the one
+        # detected with more confidence is shown, then the older one.
+        return obj.weight, obj.vote_total, -obj.id
+
     def _hider(self, obj, near):
-        """The heaviest object of another class among the rows ``near`` that ``obj`` is a
-        label twin of (0: none)."""
+        """The first in precedence (heaviest) of the objects of another class among the
+        rows ``near`` that ``obj`` is a label twin of (0: none)."""
         best = None
         for r in near:
             other = self._objects[self._row_ids[r]]
-            if other.label != obj.label and other.weight > obj.weight and other.id not in obj.seen_with:
-                if best is None or (other.weight, -other.id) > (best.weight, -best.id):
+            if (other.label != obj.label and other.id not in obj.seen_with
+                    and self._precedence(other) > self._precedence(obj)):
+                if best is None or self._precedence(other) > self._precedence(best):
                     best = other
         return best.id if best is not None else 0
 
