@@ -37,10 +37,9 @@ union >= ``cross_class_min_iou``: one object the detector labels two ways). Obje
 remember which objects were detected in one image with them (``seen_with``); an object
 lying in a heavier object of another class (``label_twin_min_overlap``; equal weights:
 the more confident, then the older) and never detected with it is its *label twin* and
-is not confirmed (``hidden_by``). Object
-ids are stable, and the map remembers the last message it fused, so ``update`` with
-only the new messages gives exactly (bit for bit) the map a full re-fusion from
-scratch gives.
+is not confirmed (``hidden_by``). Object ids are stable, and the map remembers the last
+message it fused, so ``update`` with only the new messages gives exactly (bit for bit)
+the map a full re-fusion from scratch gives.
 Merges sum in object-id order, which makes the result independent of the row order
 in memory, so a map restored from its documents continues identically.
 """
