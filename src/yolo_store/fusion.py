@@ -628,13 +628,13 @@ class FusedMap:
     def _hider(self, obj, near):
         """The first in precedence (heaviest) of the objects of another class among the
         rows ``near`` that ``obj`` is a label twin of (0: none)."""
-        best = None
+        best, best_rank = None, self._precedence(obj)
         for r in near:
             other = self._objects[self._row_ids[r]]
-            if (other.label != obj.label and other.id not in obj.seen_with
-                    and self._precedence(other) > self._precedence(obj)):
-                if best is None or self._precedence(other) > self._precedence(best):
-                    best = other
+            if other.label != obj.label and other.id not in obj.seen_with:
+                rank = self._precedence(other)
+                if rank > best_rank:
+                    best, best_rank = other, rank
         return best.id if best is not None else 0
 
     def _set_hider(self, object_id, by):
