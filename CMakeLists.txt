@@ -2,56 +2,74 @@ cmake_minimum_required(VERSION 3.0.2)
 project(yolo_store)
 
 find_package(catkin REQUIRED COMPONENTS
-  message_generation
-  std_msgs
   geometry_msgs
+  message_generation
   sensor_msgs
+  std_msgs
   visualization_msgs
 )
 
 catkin_python_setup()
 
 add_message_files(FILES
-  Label.msg
-  pom_msg.msg
-  pom_Array.msg
   BoundingBox.msg
   BoundingBoxes.msg
+  Label.msg
   MapObject.msg
   StageTiming.msg
+  pom_Array.msg
+  pom_msg.msg
 )
 
 add_service_files(FILES
-  GetMaxIndex.srv
+  ClearMap.srv
+  DeleteObject.srv
   Detect.srv
-  StorePomArray.srv
+  GetMaxIndex.srv
   GetObjects.srv
   QueryObjects.srv
-  DeleteObject.srv
-  ClearMap.srv
+  StorePomArray.srv
 )
 
-generate_messages(DEPENDENCIES std_msgs geometry_msgs sensor_msgs)
+generate_messages(DEPENDENCIES geometry_msgs sensor_msgs std_msgs)
 
-catkin_package(CATKIN_DEPENDS message_runtime std_msgs geometry_msgs sensor_msgs visualization_msgs)
+catkin_package(CATKIN_DEPENDS geometry_msgs message_runtime sensor_msgs std_msgs visualization_msgs)
 
-# Every executable in scripts/ (entry points) and test/nodes/ (rostest nodes)
-# gets a wrapper whose shebang is PYTHON_EXECUTABLE (the project's venv).
-file(GLOB YOLO_STORE_SCRIPTS RELATIVE ${PROJECT_SOURCE_DIR} CONFIGURE_DEPENDS
-  ${PROJECT_SOURCE_DIR}/scripts/*)
-file(GLOB YOLO_STORE_TEST_NODES RELATIVE ${PROJECT_SOURCE_DIR} CONFIGURE_DEPENDS
-  ${PROJECT_SOURCE_DIR}/test/nodes/*)
-catkin_install_python(PROGRAMS ${YOLO_STORE_SCRIPTS} ${YOLO_STORE_TEST_NODES}
+# The user-facing executables, each named here (a new script is a decision, not a glob).
+# Installed with a shebang for PYTHON_EXECUTABLE; the devel space gets a wrapper too.
+catkin_install_python(PROGRAMS
+  scripts/database_node
+  scripts/evaluate_map
+  scripts/mongo_server
+  scripts/object_map_node
+  scripts/object_mapping_node
+  scripts/play_tum
+  scripts/pom_query
+  scripts/timing_report
+  scripts/yolo_node
   DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 
-install(DIRECTORY launch config rviz
+install(DIRECTORY config launch rviz
   DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
 
 if(CATKIN_ENABLE_TESTING)
+  find_package(roslaunch REQUIRED)
   find_package(rostest REQUIRED)
-  file(GLOB YOLO_STORE_ROSTESTS RELATIVE ${PROJECT_SOURCE_DIR} CONFIGURE_DEPENDS
-    ${PROJECT_SOURCE_DIR}/test/*.test)
-  foreach(t ${YOLO_STORE_ROSTESTS})
-    add_rostest(${t})
+
+  # Every launch file loads and names only packages and nodes that exist; demo.launch
+  # has one argument without a default (data), so unset arguments are not errors here
+  # (test/test_package_manifest.py checks each file with its required arguments given).
+  roslaunch_add_file_check(launch IGNORE_UNSET_ARGS)
+
+  # The rostest nodes (test/nodes) are never installed: they get only the devel-space
+  # wrapper that catkin_install_python would make (shebang PYTHON_EXECUTABLE), which
+  # rostest and the tests' start_node find under the package's libexec directory.
+  foreach(node database_rostest detector_rostest fixed_detector)
+    set(PYTHON_SCRIPT ${PROJECT_SOURCE_DIR}/test/nodes/${node})
+    configure_file(${catkin_EXTRAS_DIR}/templates/script.py.in
+      ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION}/${node} @ONLY)
   endforeach()
+
+  add_rostest(test/database.test)
+  add_rostest(test/detector.test)
 endif()

@@ -93,4 +93,6 @@ def main():
 
 
 if __name__ == '__main__':
-    main()
+    import benchdoc
+    with benchdoc.recorded('detector', 'bench_detector.py', title='Detector'):
+        main()

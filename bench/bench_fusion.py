@@ -163,5 +163,19 @@ def main():
         master.wait(20)
 
 
+def layout(figures, lines):
+    """doc/benchmarks.md: one row per N."""
+    import benchdoc
+    names = ('fusion_update_ms_median', 'map_save_ms_median', 'restart_s', 'rebuild_s')
+    rows = ['| N | %s |' % ' | '.join('`%s`' % n for n in names), '|---|' + '---|' * len(names)]
+    for n in SIZES:
+        if any('%s_%d' % (name, n) in figures for name in names):
+            rows.append('| %s | %s |' % ('{:,}'.format(n).replace(',', ' '),
+                                         ' | '.join(figures.get('%s_%d' % (name, n), '') for name in names)))
+    return rows + ['', benchdoc.footer('bench_fusion.py')]
+
+
 if __name__ == '__main__':
-    main()
+    import benchdoc
+    with benchdoc.recorded('fusion', 'bench_fusion.py', title='Map node', layout=layout):
+        main()

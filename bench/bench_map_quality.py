@@ -45,6 +45,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'test'))
 
+import benchdoc  # noqa: E402
 import synthetic_room  # noqa: E402
 from helpers import shared_data  # noqa: E402
 from tum_detections import tum_pom_arrays  # noqa: E402
@@ -57,8 +58,6 @@ from yolo_store.transforms import pose_to_matrix  # noqa: E402
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
 RULES_OFF = dict(class_radius_factor=0.0, min_detection_rate=0.0)
-README = os.path.join(ROOT, 'README.md')
-TABLE_BEGIN, TABLE_END = '<!-- bench:map_quality -->', '<!-- /bench:map_quality -->'
 VARIANTS = (('before', 'before: none of the three rules'), ('class_radius', '+ class radius'),
             (None, '+ detection rate: the default'), ('class_sizes', 'default + size fit (class_sizes: true)'),
             ('no_class_radius', 'default without the class radius'),
@@ -68,6 +67,15 @@ VARIANTS = (('before', 'before: none of the three rules'), ('class_radius', '+ c
             ('detection_rate_0.02', 'min_detection_rate 0.02'), ('detection_rate_0.05', 'min_detection_rate 0.05'),
             ('detection_rate_0.1', 'min_detection_rate 0.1'))
 RESULTS = {}   # (scene, variant) -> Score at 0.5 m
+ORDER_RESULTS = {}   # association variant -> its figures (report())
+DETECTOR_MS = {}   # (w, h) -> the detector's median ms per image
+ORDER_COLUMNS = (('thesis', '`thesis`'), ('overlap', '`overlap` (default)'),
+                 ('overlap_no_cross_class', '`overlap`, `cross_class_min_iou: 0`'),
+                 ('overlap_no_label_twins', '`overlap`, `label_twin_min_overlap: 0`'))
+SENSITIVITY_COLUMNS = (('overlap_label_twin_0.3', '`label_twin_min_overlap: 0.3`'),
+                       ('overlap_label_twin_0.7', '`label_twin_min_overlap: 0.7`'),
+                       ('overlap_min_overlap_0.2', '`min_overlap: 0.2`'),
+                       ('overlap_min_overlap_0.5', '`min_overlap: 0.5`'))
 
 DUPLICATE_DISTANCE = 0.5    # m, as evaluate_map counts duplicates
 AGREEMENT_DISTANCE = 0.25   # m
@@ -109,10 +117,14 @@ def agreement(a, b):
     return len(used_a) / mean if mean else 1.0
 
 
+def seen_counts(objects):
+    return [sum(1 for o in objects if o.times_seen >= lo and (hi is None or o.times_seen <= hi))
+            for lo, hi in SEEN_BINS]
+
+
 def seen_histogram(objects):
     parts = []
-    for lo, hi in SEEN_BINS:
-        count = sum(1 for o in objects if o.times_seen >= lo and (hi is None or o.times_seen <= hi))
+    for (lo, hi), count in zip(SEEN_BINS, seen_counts(objects)):
         name = '%d' % lo if lo == hi else ('>=%d' % lo if hi is None else '%d-%d' % (lo, hi))
         parts.append('%s:%d' % (name, count))
     return ' '.join(parts)
@@ -124,16 +136,20 @@ def report(name, boxes, config):
     shown = forward.confirmed_objects()
     print('map_objects_%s: %d' % (name, len(forward)))
     print('map_confirmed_%s: %d' % (name, len(shown)))
-    print('map_duplicates_%s: %d' % (name, duplicates(shown)))
-    print('map_duplicates_all_%s: %d' % (name, duplicates(forward.objects())))
+    dup, dup_all = duplicates(shown), duplicates(forward.objects())
+    print('map_duplicates_%s: %d' % (name, dup))
+    print('map_duplicates_all_%s: %d' % (name, dup_all))
     labels = collections.Counter(o.label for o in shown)
     print('map_labels_%s: %s' % (name, ', '.join('%s %d' % kv for kv in sorted(labels.items()))))
     print('map_times_seen_%s: %s' % (name, seen_histogram(forward.objects())))
+    figures = ORDER_RESULTS[name] = dict(objects=len(forward), shown=len(shown), duplicates=dup,
+                                         duplicates_all=dup_all, labels=labels,
+                                         seen=seen_counts(forward.objects()), agreement={})
     for k, fused in maps.items():
         if k != 'forward':
             other = fused.confirmed_objects()
-            print('map_order_agreement_%s_%s: %.2f (%d and %d shown)'
-                  % (name, k, agreement(shown, other), len(shown), len(other)))
+            figures['agreement'][k] = (agreement(shown, other), len(shown), len(other))
+            print('map_order_agreement_%s_%s: %.2f (%d and %d shown)' % ((name, k) + figures['agreement'][k]))
     sys.stdout.flush()
 
 
@@ -212,7 +228,8 @@ def quality_input_sizes(frames, truth):
             t = time.perf_counter()
             detector.detect(image)
             times.append((time.perf_counter() - t) * 1e3)
-        print('detector_ms_median_%dx%d: %.1f' % (w, h, float(np.median(times))))
+        DETECTOR_MS[w, h] = float(np.median(times))
+        print('detector_ms_median_%dx%d: %.1f' % (w, h, DETECTOR_MS[w, h]))
 
 
 def quality_synthetic_room():
@@ -229,11 +246,37 @@ def quality_synthetic_room():
         quality('synthetic_room', variant, synthetic_room.room_map(observations, config, params), truth)
 
 
+def order_table(columns):
+    """Markdown table: the figures of report() for these association variants, one column each."""
+    cols = [(name, text) for name, text in columns if name in ORDER_RESULTS]
+    if not cols:
+        return []
+    r = [ORDER_RESULTS[name] for name, _ in cols]
+
+    def agree(f, order, counts=True):
+        a = f['agreement'].get(order)
+        return '' if a is None else ('%.2f (%d and %d shown)' % a if counts else '%.2f' % a[0])
+    rows = [('objects in the map / shown (seen ≥ 2, not a label twin)',
+             ['%d / %d' % (f['objects'], f['shown']) for f in r]),
+            ('same-label duplicates, shown / all objects',
+             ['%d / %d' % (f['duplicates'], f['duplicates_all']) for f in r]),
+            ('objects seen 1, 2, 3–9, 10–49, ≥ 50 times', [', '.join(map(str, f['seen'])) for f in r]),
+            ('shown `laptop` / `tvmonitor` / `keyboard`',
+             [' / '.join(str(f['labels'].get(k, 0)) for k in ('laptop', 'tvmonitor', 'keyboard')) for f in r]),
+            ('agreement with reversed order', [agree(f, 'reverse') for f in r]),
+            ('agreement with every 3rd frame (two offsets)',
+             ['%s, %s' % (agree(f, 'every3', False), agree(f, 'every3b', False)) for f in r])]
+    lines = ['| | ' + ' | '.join(text for _, text in cols) + ' |', '|---|' + '---|' * len(cols)]
+    lines += ['| %s | %s |' % (label, ' | '.join(cells)) for label, cells in rows]
+    return lines
+
+
 def write_table():
-    """The figures as a table in the README, between its bench:map_quality markers."""
+    """The figures as tables in doc/benchmarks.md, between its bench:map_quality and
+    bench:map_quality_orders markers."""
     scenes = ('fr1_desk', 'synthetic_room')
-    lines = [TABLE_BEGIN, '| rules | ' + ' | '.join('%s: F1 / precision / recall / shown (duplicates)' % sc
-                                                     for sc in scenes) + ' |',
+    lines = ['| rules | ' + ' | '.join('%s: F1 / precision / recall / shown (duplicates)' % sc
+                                       for sc in scenes) + ' |',
              '|---|' + '---|' * len(scenes)]
     for variant, text in VARIANTS:
         cells = []
@@ -243,16 +286,19 @@ def write_table():
                          if r else '')
         lines.append('| %s | %s |' % (text, ' | '.join(cells)))
     lines.append('')
-    lines.append('(written by `make bench`, `bench/bench_map_quality.py`; F1 at 0.5 m against %d and %d objects)'
-                 % tuple(RESULTS[sc, None].n_truth for sc in scenes))
-    lines.append(TABLE_END)
-    text = open(README).read()
-    if TABLE_BEGIN in text and TABLE_END in text:
-        head, rest = text.split(TABLE_BEGIN, 1)
-        tail = rest.split(TABLE_END, 1)[1]
-        with open(README, 'w') as f:
-            f.write(head + '\n'.join(lines) + tail)
-        print('map_quality_table: README.md')
+    lines.append('F1 at 0.5 m against %d and %d objects.' % tuple(RESULTS[sc, None].n_truth for sc in scenes))
+    if DETECTOR_MS:
+        lines.append('The detector\'s median time per fr1/desk image at each input size in this run: %s.'
+                     % ', '.join('%dx%d %.1f ms' % (w, h, ms) for (w, h), ms in sorted(DETECTOR_MS.items())))
+    lines += ['', benchdoc.footer('bench_map_quality.py')]
+    benchdoc.write_block('map_quality', lines, title='Map quality against ground truth')
+    print('map_quality_table: doc/benchmarks.md')
+    orders = order_table(ORDER_COLUMNS)
+    sensitivity = order_table(SENSITIVITY_COLUMNS)
+    if orders or sensitivity:
+        body = orders + (['', 'The default (`overlap`) with other values:', ''] + sensitivity if sensitivity else [])
+        benchdoc.write_block('map_quality_orders', body + ['', benchdoc.footer('bench_map_quality.py')],
+                             title='Map quality: fusion rules and frame order')
 
 
 def main():

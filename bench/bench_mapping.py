@@ -72,4 +72,6 @@ class _Sink:
 
 
 if __name__ == '__main__':
-    main()
+    import benchdoc
+    with benchdoc.recorded('mapping', 'bench_mapping.py', title='Object mapping'):
+        main()

@@ -37,5 +37,35 @@ def main(step=1):
             print('mapping_lifted_pct_%s_%s: %.0f' % (label.replace(' ', '_'), e, frac[e] * 100))
 
 
+def layout(figures, lines):
+    """doc/benchmarks.md: the spread per object and the lifted share per label, both estimators."""
+    import re
+    import benchdoc
+    est = lifting.ESTIMATORS
+    rows = ['Spread of the centres (median distance from their median, on the detections both',
+            'estimators lifted):', '',
+            '| object (detections) | %s |' % ' | '.join('`%s`' % e for e in est), '|---|' + '---|' * len(est)]
+    for key, n in figures.items():
+        m = re.match(r'mapping_spread_frames_(.+)_(\d+)$', key)
+        if m:
+            name = '%s_%s' % m.groups()
+            rows.append('| %s %s (%s) | %s |' % (m.group(1), m.group(2), n, ' | '.join(
+                '%s cm' % figures.get('mapping_spread_cm_%s_%s' % (name, e), '') for e in est)))
+    rows += ['', 'Share of the detections turned into a 3D box:', '',
+             '| label | %s |' % ' | '.join('`%s`' % e for e in est), '|---|' + '---|' * len(est)]
+    labels = []
+    for key in figures:
+        m = re.match(r'mapping_lifted_pct_(.+)_(%s)$' % '|'.join(est), key)
+        if m and m.group(1) not in labels:
+            labels.append(m.group(1))
+    for label in labels:
+        rows.append('| %s | %s |' % (label.replace('_', ' '), ' | '.join(
+            '%s %%' % figures.get('mapping_lifted_pct_%s_%s' % (label, e), '') for e in est)))
+    return rows + ['', benchdoc.footer('bench_mapping_spread.py')]
+
+
 if __name__ == '__main__':
-    main()
+    import benchdoc
+    with benchdoc.recorded('mapping_spread', 'bench_mapping_spread.py', title='Lifting spread on fr1/desk',
+                           layout=layout):
+        main()

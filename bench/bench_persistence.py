@@ -58,4 +58,6 @@ def main():
 
 
 if __name__ == '__main__':
-    main()
+    import benchdoc
+    with benchdoc.recorded('persistence', 'bench_persistence.py', title='Evidence and persistence'):
+        main()

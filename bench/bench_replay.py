@@ -85,4 +85,6 @@ def main():
 
 
 if __name__ == '__main__':
-    main()
+    import benchdoc
+    with benchdoc.recorded('replay', 'bench_replay.py', title='Replay'):
+        main()

@@ -82,4 +82,6 @@ def main():
 
 
 if __name__ == '__main__':
-    main()
+    import benchdoc
+    with benchdoc.recorded('store', 'bench_store.py', title='Storage'):
+        main()

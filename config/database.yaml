@@ -1,4 +1,4 @@
-# Parameters of the database node (node name "database"); see README "database".
+# Parameters of the database node (node name "database"); see doc/database.md.
 # mongodb_uri and environment come from launch/database.launch.
 database: message_store       # mongodb_store's default database
 collection: message_store     # mongodb_store's default collection

@@ -1,4 +1,4 @@
-# Parameters of the detector node (node name "yolo"); see README "detector".
+# Parameters of the detector node (node name "yolo"); see doc/detector.md.
 model: yolov3-tiny.onnx       # .onnx, or a darknet .cfg with weights; relative names are also looked up in $YOLO_STORE_MODELS
 weights: ""                   # darknet .weights when model is a .cfg (converted in memory at start)
 names: ""                     # class names file; "" = names stored in the model, else coco.names beside it

@@ -36,7 +36,7 @@ label_twin_min_overlap: 0.5        # an object in a heavier one of another class
 # Markers
 marker_alpha: 0.6
 text_height: 0.06                  # m, height of the label text
-# Moved and removed objects, queries (README "Queries, moved and removed objects").
+# Moved and removed objects, queries (doc/queries.md).
 # cloud_topic is set by the launch file: the organized cloud the mapping node reads.
 evidence_enabled: true             # compare the map with the cloud of every fused pom_Array
 camera_frame: head_rgbd_sensor_rgb_frame   # frame of clouds whose header has none

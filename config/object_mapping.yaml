@@ -8,7 +8,7 @@ boxes_topic: /yolo/bounding_boxes
 detect_timeout: 8.0            # s; the thesis waited up to 8 s for the detector
 tf_timeout: 0.5                # s to wait for map <- cloud frame at the cloud's stamp
 max_range: 10.0                # m from the camera; farther or non-finite points are ignored (Xtion/Kinect depth is useful to < ~8 m)
-estimator: cluster             # cluster (default, see README) or thesis
+estimator: cluster             # cluster (default, see doc/object_mapping.md) or thesis
 ignore_labels: [person]        # classes never mapped
 max_index_service: /database/get_max_index
 store_service: /database/store

@@ -25,3 +25,12 @@ def wait_for(predicate, timeout=10.0, interval=0.05, what='condition'):
             return value
         time.sleep(interval)
     pytest.fail('timed out after %.1f s waiting for %s' % (timeout, what))
+
+
+def service_provider(name):
+    """The URI of the node that offers service ``name`` on the master, or None."""
+    import rosgraph
+    try:
+        return rosgraph.Master('/pytest_helpers').lookupService(name)
+    except rosgraph.MasterError:     # no provider
+        return None

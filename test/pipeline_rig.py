@@ -95,9 +95,8 @@ class Pipeline:
         return self.objects()
 
     def objects(self):
-        from yolo_store.srv import GetObjects
-        proxy = self.rospy.ServiceProxy(self.ns + '/object_map/get_objects', GetObjects)
-        return sorted(proxy().objects, key=lambda o: o.id)
+        from yolo_store.map_client import ObjectMapClient
+        return sorted(ObjectMapClient(self.ns + '/object_map', timeout=20).get_objects(), key=lambda o: o.id)
 
 
 class SimTime:

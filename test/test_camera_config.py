@@ -255,6 +255,7 @@ def test_demo_launch_arguments_set_the_overrides():
         'camera_override/depth_scale': 1000, 'camera_override/fx': 570.3, 'camera_override/cy': 240}
 
 
+@pytest.mark.e2e     # tools/demo.sh
 def test_demo_refuses_a_bad_camera_yaml_before_starting(half_mm_sequence, tmp_path):
     """make demo DATA=<folder> checks the folder's camera.yaml first (exit 2, nothing started)."""
     folder, _ = half_mm_sequence
@@ -269,6 +270,7 @@ def test_demo_refuses_a_bad_camera_yaml_before_starting(half_mm_sequence, tmp_pa
     assert "demo: %s: unknown key 'focal'" % path in out.stdout
 
 
+@pytest.mark.e2e     # tools/demo.sh
 def test_make_demo_maps_a_sequence_with_its_own_camera_yaml(tmp_path):
     """tools/demo.sh (make demo DATA=folder) on the converted sequence, nothing edited: the
     objects stand where fr1/desk's objects stand, on the desk 0.75 m high (depth read with

@@ -18,7 +18,8 @@ from helpers import wait_for
 from roslaunch_rig import DatabaseLaunch, processes_serving
 from yolo_store.msg import pom_Array, pom_msg
 from yolo_store.server import free_port, server_uri
-from yolo_store.srv import GetObjects, StorePomArray
+from yolo_store.map_client import ObjectMapClient
+from yolo_store.srv import StorePomArray
 
 PASSWORD_ENV = 'YOLO_STORE_MONGODB_PASSWORD'   # the launch files' default name
 
@@ -63,6 +64,7 @@ def files_containing(roots, needles):
     return hits
 
 
+@pytest.mark.e2e     # roslaunch of launch/database.launch
 def test_authenticated_server_end_to_end_and_the_password_never_written(
         ros_master, ros_home, rospy_node, start_node, tmp_path):
     password = secret('file')
@@ -111,8 +113,7 @@ def test_authenticated_server_end_to_end_and_the_password_never_written(
                                   '/yolo_store/timing': '/cred_map/timing'},
                           env={PASSWORD_ENV: password})
         wait_for(lambda: 'through message_id 3' in node.log(), 60, what='the map node to fuse the 3 arrays')
-        rospy_node.wait_for_service('/cred_map/get_objects', 20)
-        objects = rospy_node.ServiceProxy('/cred_map/get_objects', GetObjects)().objects
+        objects = ObjectMapClient('/cred_map', timeout=20).get_objects()
         assert sorted((o.label, o.times_seen) for o in objects) == [('book', 1), ('cup', 2)]
         assert client.message_store.objects.count_documents({'kind': 'object'}) == 2
         client.close()
@@ -141,6 +142,7 @@ def test_authenticated_server_end_to_end_and_the_password_never_written(
     assert hits == [str(pw_file) + ' (%r)' % needles[0]], hits
 
 
+@pytest.mark.e2e     # roslaunch of launch/database.launch
 def test_password_from_the_environment_under_roslaunch(ros_master, ros_home, rospy_node, tmp_path):
     """Works, is never logged by the nodes, but roslaunch itself writes its environment into
     its log: the nodes say so and name the file option."""

@@ -191,6 +191,7 @@ def test_a_retry_is_never_a_second_copy_whatever_id_it_asks_for(start_node, rosp
     db.close()
 
 
+@pytest.mark.e2e     # rostest of test/database.test (launch/database.launch)
 def test_rostest_database_interface(ros_master, tmp_path):
     """test/database.test through rostest, on this session's master."""
     env = dict(os.environ)

@@ -51,6 +51,7 @@ def _run_demo(out, frames):
     return r.stdout
 
 
+@pytest.mark.e2e     # tools/demo.sh
 def test_demo_twice_fresh_then_persisted(tmp_path):
     import matplotlib.image
     out = tmp_path / 'demo_out'

@@ -174,6 +174,7 @@ def test_tum_associate_matches_rgb_txt_and_depth_txt(tmp_path):
 
 # ---- local server ----------------------------------------------------------------------------
 
+@pytest.mark.db      # a LocalServer of its own
 def test_local_server_keeps_acknowledged_writes_across_kill(tmp_path):
     with LocalServer(data_dir=str(tmp_path / 'db')) as server:
         client = pymongo.MongoClient(server.uri)

@@ -142,6 +142,7 @@ def fr1_desk_observations(step=4):
                                          labels={'keyboard', 'tvmonitor', 'laptop', 'cup', 'mouse', 'chair'})
 
 
+@pytest.mark.slow     # about 14 s, 7 s of it fr1_desk_observations()
 def test_fr1_desk_static_objects_agree_over_the_sequence():
     obs = fr1_desk_observations()
     groups = mapping_eval.group_objects(obs, min_count=8)
@@ -158,6 +159,7 @@ def test_fr1_desk_static_objects_agree_over_the_sequence():
             assert row['thesis'][0] < 0.12, (label, row)
 
 
+@pytest.mark.slow     # fr1_desk_observations(): about 7 s
 def test_fr1_desk_cluster_lifts_monitors_and_laptops_the_thesis_loses():
     # Kinect v1 gives no depth on many screen pixels: the thesis's cross hits NaN
     # holes larger than its 3 rings, the cluster estimator uses the whole box.

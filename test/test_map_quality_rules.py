@@ -75,6 +75,7 @@ def _chairs(fused):
     return [o.position for o in fused.confirmed_objects() if o.label == 'chair']
 
 
+@pytest.mark.slow     # the room fixture: about 40 s
 def test_in_the_room_no_chair_stands_at_the_wall_or_on_the_table(room):
     synthetic_room, observations = room
     before = synthetic_room.room_map(observations, FusionConfig(class_radius_factor=0, min_detection_rate=0),
@@ -85,6 +86,7 @@ def test_in_the_room_no_chair_stands_at_the_wall_or_on_the_table(room):
     assert chairs and all(abs(p[0] - 2.2) < 0.45 for p in chairs), chairs
 
 
+@pytest.mark.slow     # the room fixture
 def test_what_a_smaller_detection_in_front_shows_is_left_to_it(room):
     # A bottle and a picture frame on the table stand in front of the chair: without
     # leaving their boxes' pixels out, some chair boxes lift onto them.
@@ -175,6 +177,7 @@ def _cups(boxes, config, offset=None):
     return fused.confirmed_objects()
 
 
+@pytest.mark.slow     # about 16 s
 def test_a_mug_seen_from_50_views_with_depth_noise_and_pose_error_is_one_cup():
     old = FusionConfig(class_radius_factor=0.0)
     splits = 0
@@ -188,6 +191,7 @@ def test_a_mug_seen_from_50_views_with_depth_noise_and_pose_error_is_one_cup():
     assert splits >= 1                             # the failure: the mug split into two cups
 
 
+@pytest.mark.slow     # about 5 s
 def test_two_mugs_side_by_side_stay_two():
     for seed in (7, 8, 9):
         boxes, _ = _mug_views(seed)
@@ -220,6 +224,7 @@ def _rate_scene(config, mislabel_frames, frames=150):
     return sorted(o.label for o in fused.confirmed_objects()), fused
 
 
+@pytest.mark.slow     # about 30 s
 def test_a_frame_mislabelled_in_3_of_150_views_is_not_shown_the_cup_seen_in_a_third_is():
     old, _ = _rate_scene(FusionConfig(min_detection_rate=0.0), {20, 70, 120})
     assert old == ['cup', 'laptop']      # the failure: seen 3 times, shown

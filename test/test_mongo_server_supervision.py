@@ -11,6 +11,7 @@ import time
 
 import genpy
 import pymongo
+import pytest
 
 from helpers import wait_for
 from roslaunch_rig import DatabaseLaunch, processes_serving, wait_gone
@@ -56,6 +57,7 @@ class Producer(threading.Thread):
             time.sleep(0.05)
 
 
+@pytest.mark.e2e     # roslaunch of launch/database.launch
 def test_kill9_of_the_supervisor_takes_the_server_and_the_pipeline_goes_on(rospy_node, tmp_path):
     port = free_port()
     uri = server_uri('127.0.0.1', port)

@@ -117,6 +117,7 @@ def test_bind_host_refuses_reachable_addresses_without_authentication():
     assert server_uri('127.0.0.1', 5, 'u s') == 'mongodb://u+s@127.0.0.1:5/?directConnection=true&authSource=admin'
 
 
+@pytest.mark.db      # a LocalServer of its own
 def test_local_server_with_a_user_creates_it_once_and_follows_a_new_password(tmp_path):
     server = LocalServer(data_dir=str(tmp_path / 'db'), user='yolo', password=HARD)
     try:
@@ -154,6 +155,7 @@ def test_local_server_with_a_user_creates_it_once_and_follows_a_new_password(tmp
         LocalServer(data_dir=str(tmp_path / 'db2'), user='yolo')
 
 
+@pytest.mark.db      # a LocalServer in a subprocess
 def test_the_server_process_dies_with_the_process_that_started_it(tmp_path):
     """kill -9 of the starting process: the server gets SIGKILL (PR_SET_PDEATHSIG)."""
     code = ('import sys, time; from yolo_store.server import LocalServer\n'
@@ -175,6 +177,7 @@ def test_the_server_process_dies_with_the_process_that_started_it(tmp_path):
             starter.wait()
 
 
+@pytest.mark.db      # a LocalServer of its own
 def test_a_server_started_from_a_short_lived_thread_outlives_the_thread(tmp_path):
     """The death signal follows the process, not the thread that called start()."""
     import threading

@@ -18,12 +18,13 @@ from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from conftest import _node_executable
-from helpers import wait_for
+from helpers import service_provider, wait_for
 from rendered_scene import (BOTTLE, CUP, CX, CY, FX, FY, H, OCCLUDER, VASE, W, box_on_table,
                             camera_pose, render)
 from test_object_mapping_node import static_transform
 from yolo_store.cloud import arrays_to_cloud
 from yolo_store.msg import BoundingBox, BoundingBoxes, StageTiming, pom_Array
+from yolo_store.map_client import ObjectMapClient
 from yolo_store.srv import ClearMap, DeleteObject, GetObjects, QueryObjects, QueryObjectsRequest
 
 POSE = camera_pose()
@@ -111,8 +112,11 @@ def start_map_node(start_node, rospy_node, mongo_server, scene, **extra):
 def rebuilt_map_node(start_node, rospy_node, mongo_server, scene, old):
     """The map node stopped and started again with ``rebuild: true``, once it has fused
     the whole history again."""
+    service = scene.ns + '/object_map/query_objects'
+    old_uri = service_provider(service)
     old.stop()
-    rospy.sleep(0.5)   # the old node's services leave the master
+    # Not the old node's registration: waiting for the service below would return at once.
+    wait_for(lambda: service_provider(service) != old_uri, 10, what="the old map node's services to leave the master")
     node = start_map_node(start_node, rospy_node, mongo_server, scene, rebuild=True)
     wait_for(lambda: 'rebuild requested' in node.log() and 'through message_id %d' % len(scene.arrays)
              in node.log(), 30, what='the rebuilt map (log: %s)' % node.log()[-3000:])
@@ -120,7 +124,7 @@ def rebuilt_map_node(start_node, rospy_node, mongo_server, scene, old):
 
 
 def objects(ns):
-    return rospy.ServiceProxy(ns + '/object_map/get_objects', GetObjects)().objects
+    return ObjectMapClient(ns + '/object_map', timeout=20).get_objects()
 
 
 def labels(ns):
@@ -220,7 +224,7 @@ def test_query_delete_and_clear_services(start_node, rospy_node, mongo_server, t
         assert the_map.running()
         # The command line tool through the same service.
         out = subprocess.run([_node_executable('pom_query'), '--nearest', 'cup', '--to', 'bottle',
-                              '--service', ns + '/object_map/query_objects'],
+                              '--node', ns + '/object_map'],
                              capture_output=True, text=True, timeout=30)
         assert out.returncode == 0, out.stderr
         table = out.stdout.splitlines()

@@ -1,7 +1,12 @@
 """The object_map node over a real master and a real database server, with the boxes of
 real detections (TUM fr1_desk through the detector and lifting): the fused map, its
 markers, and the same map after kill -9 of the node and the server."""
+import itertools
+import os
 import re
+import signal
+import threading
+import time
 
 import pymongo
 import pytest
@@ -11,6 +16,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from helpers import wait_for
 from tum_detections import tum_pom_arrays
 from yolo_store.fusion import FusionConfig, fuse_all
+from yolo_store.map_client import MapNotReady, ObjectMapClient
 from yolo_store.map_store import MapStore
 from yolo_store.msg import StageTiming, pom_Array
 from yolo_store.srv import GetObjects, QueryObjects, QueryObjectsRequest
@@ -66,8 +72,7 @@ def full_refusion(uri, config=None):
 
 
 def get_objects(service):
-    rospy.wait_for_service(service, timeout=20)
-    return rospy.ServiceProxy(service, GetObjects)().objects
+    return ObjectMapClient(service.rsplit('/', 1)[0], timeout=20).get_objects()
 
 
 def assert_same_objects(msgs, fused):
@@ -279,3 +284,80 @@ def test_stop_while_waiting_for_the_database_under_sim_time_without_clock(start_
     assert node.proc.returncode == 0, log[-3000:]
     assert 'Traceback' not in log and 'ROSInterruptException' not in log, log[-3000:]
     assert log.count('shut down while waiting for the database %s' % uri) == 1, log[-3000:]
+
+
+def test_services_refuse_until_the_stored_map_is_loaded_then_answer_the_full_map(
+        start_node, rospy_node, mongo_server, real_arrays):
+    """Started against a stored map while the database hangs: every answer is "map not
+    loaded yet", never a wrong "0 objects"; once the server answers, the full map."""
+    store = MessageStore(mongo_server.uri)
+    store_arrays(store, real_arrays[:80])
+    fused = full_refusion(mongo_server.uri)
+    MapStore(mongo_server.uri).replace_all(fused.state_document(), fused.object_documents())
+    label = fused.confirmed_objects()[0].label
+    expected = [o.id for o in fused.confirmed_objects() if o.label == label]
+    os.killpg(mongo_server.proc.pid, signal.SIGSTOP)
+    try:
+        node = start_node('object_map_node', name='t_map5', params=dict(mongodb_uri=mongo_server.uri,
+                                                                         db_retry_s=0.5, evidence_enabled=False),
+                          remaps={'/yolo_store/markers': '/t_map5/markers'})
+        rospy.wait_for_service('/t_map5/query_objects', timeout=30)
+        query = rospy.ServiceProxy('/t_map5/query_objects', QueryObjects)
+        answers = [query(QueryObjectsRequest(mode='label', label=label)) for _ in range(20)]
+        assert all(not a.success and a.message.startswith('map not loaded yet') and not a.objects
+                   for a in answers), [(a.success, a.message, len(a.objects)) for a in answers[:3]]
+        with pytest.raises(rospy.ServiceException, match='map not loaded yet'):
+            rospy.ServiceProxy('/t_map5/get_objects', GetObjects)()
+        with pytest.raises(MapNotReady, match='map not loaded yet'):
+            ObjectMapClient('/t_map5', timeout=0.5).delete(expected[0])
+    finally:
+        os.killpg(mongo_server.proc.pid, signal.SIGCONT)
+    reply = ObjectMapClient('/t_map5', timeout=30).query(label=label)
+    assert reply.success and [o.id for o in reply.objects] == expected
+    assert node.running() and 'Traceback' not in node.log()
+
+
+def test_deletes_during_a_stream_of_arrays_are_never_written_back(start_node, rospy_node, mongo_server, real_arrays):
+    """Deleted objects stay deleted in the objects collection while the map saves
+    the arrays of a stream (a save must not write back what a delete removed)."""
+    store = MessageStore(mongo_server.uri)
+    node = start_node('object_map_node', name='t_map6',
+                      params=dict(mongodb_uri=mongo_server.uri, poll_rate=100.0, evidence_enabled=False,
+                                  min_times_seen=1),
+                      remaps={'/yolo_store/markers': '/t_map6/markers'})
+    client = ObjectMapClient('/t_map6', timeout=20)
+    client.get_objects()
+    stop = threading.Event()
+
+    def stream():
+        for i in itertools.count():
+            if stop.is_set():
+                return
+            store.insert(real_arrays[i % len(real_arrays)])
+            time.sleep(0.005)
+
+    streamer = threading.Thread(target=stream)
+    streamer.start()
+    deleted = []
+    try:
+        deadline = time.monotonic() + 60
+        while len(deleted) < 300 and time.monotonic() < deadline:
+            objects = client.get_objects()
+            if not objects:
+                continue
+            victim = objects[len(deleted) % len(objects)].id
+            if client.delete(victim).success:
+                deleted.append(victim)
+    finally:
+        stop.set()
+        streamer.join(10)
+    assert len(deleted) >= 100, 'only %d deletes in 60 s' % len(deleted)
+    top = store.max_index()
+    wait_for(lambda: MapStore(mongo_server.uri).load()[0]['last_message_id'] == top, 30, what='the last save')
+    time.sleep(0.5)
+    state, docs = MapStore(mongo_server.uri).load()
+    back = sorted(set(deleted) & {d['object_id'] for d in docs})
+    assert not back, '%d of %d deleted objects written back: %s' % (len(back), len(deleted), back[:10])
+    assert state['object_count'] == len(docs) == len(client.get_objects(include_removed=False)) + \
+        sum(1 for d in docs if not d.get('confirmed', True))
+    assert node.running()

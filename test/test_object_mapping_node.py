@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 import pytest
+import rosgraph
 import rospy
 import tf2_ros
 from geometry_msgs.msg import TransformStamped
@@ -281,14 +282,18 @@ def test_detector_not_answering_and_busy_node_keeps_the_newest(start_node, rospy
         wait_for(lambda: 'object_mapping: clouds from' in node_real.log(), 20, what='second node started')
         node.stop()
         wait_for(lambda: rig.cloud_pub.get_num_connections() == 1, 20, what='only the second node subscribed')
-        time.sleep(0.5)
+        real_uri = rosgraph.Master(rospy.get_name()).lookupNode(ns + '/object_mapping_real')
+        wait_for(lambda: all(s.impl.has_connection(real_uri) for s in rig.subs), 20,
+                 what="the second node's timing and pom_array publishers to connect")
         n_timings, n_arrays = len(rig.timings), len(rig.arrays)
         clouds = [arrays_to_cloud(xyz, rgb, header(410.0 + i, 't_om4_cam')) for i in range(5)]
         for c in clouds:
             rig.cloud_pub.publish(c)
         wait_for(lambda: len(rig.timings) - n_timings == 5, 30, what='5 timings (log: %s)' % node_real.log()[-3000:])
-        time.sleep(0.5)
         new = rig.timings[n_timings:]
+        # An array is published just before its timing, on another topic: the mapped ones may still be on their way.
+        wait_for(lambda: len(rig.arrays) - n_arrays >= sum(t.message_id > 0 for t in new), 10,
+                 what='the arrays of the %d mapped clouds' % sum(t.message_id > 0 for t in new))
         arrays = rig.arrays[n_arrays:]
         assert sorted(t.header.stamp.to_sec() for t in new) == [pytest.approx(410.0 + i) for i in range(5)]
         assert sum('skipped' in t.stages for t in new) == 5 - len(arrays)

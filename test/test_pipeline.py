@@ -1,12 +1,15 @@
 """30 frames of fr1/desk through the real nodes (master, database on a real server, detector,
 mapper, map node) on the player's clock; then a restart from the persisted map and a second run."""
 import numpy as np
+import pytest
 
 from helpers import shared_data, wait_for
 from pipeline_rig import Pipeline, SimTime, subscribe_timings
 from yolo_store.demo_report import floor_cloud
 
 FRAMES = 30
+pytestmark = pytest.mark.e2e     # the whole pipeline (see "Test tiers" in conftest.py)
+
 START = 30      # frames 30-59: the camera sweeps over the keyboard and the monitors
 
 

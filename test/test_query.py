@@ -200,7 +200,7 @@ def test_cli_table_of_map_objects():
 
 def test_cli_says_when_the_service_is_not_there(ros_master, capsys):
     from yolo_store.pom_query_cli import run
-    assert run(['cup', '--timeout', '0.5', '--service', '/no_map_here/query_objects']) == 3
+    assert run(['cup', '--timeout', '0.5', '--node', '/no_map_here']) == 3
     err = capsys.readouterr().err
     assert 'service /no_map_here/query_objects is not available' in err
     assert 'object_map node' in err

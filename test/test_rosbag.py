@@ -3,9 +3,13 @@ through a fresh pipeline: the same map."""
 import signal
 import subprocess
 
+import pytest
+
 from helpers import shared_data, wait_for
 from pipeline_rig import Pipeline, SimTime, subscribe_timings
 from yolo_store.server import LocalServer
+
+pytestmark = pytest.mark.e2e     # the whole pipeline and rosbag (see "Test tiers" in conftest.py)
 
 FRAMES = 20
 START = 40

@@ -18,6 +18,8 @@ from yolo_store.map_store import MapStore
 from yolo_store.server import LocalServer
 from yolo_store.store import InvalidArrayError, MessageStore, StoreDocumentError, to_document, to_message
 
+pytestmark = pytest.mark.db     # LocalServer of its own, not the mongo_server fixture
+
 
 @pytest.fixture(scope='module')
 def server(tmp_path_factory):

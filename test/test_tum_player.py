@@ -151,7 +151,8 @@ def test_tf_lookup_at_the_cloud_stamp(rospy_node, start_node):
         ns, data, mode='realtime', rate=1.0, start_frame=100, max_frames=20, camera_frame='test_player_cam_rt'))
     try:
         wait_for(lambda: cap.done is True, 60, what='20 real-time frames')
-        rospy.sleep(0.5)
+        # /done and the last clouds travel on different connections.
+        wait_for(lambda: len(cap.clouds) >= 10, 10, what='at least 10 of the 20 clouds')
         stamps = sorted(cap.clouds)
         # Real time drops frames a slow subscriber cannot take (as a camera does); most arrive.
         assert 10 <= len(stamps) <= 20

@@ -106,11 +106,11 @@ def test_detect_service_and_topic_mode(start_node, rospy_node):
     wait_for(lambda: pub.get_num_connections() > 0 and sub.get_num_connections() > 0, 20,
              what='topic connections to the yolo node')
     pub.publish(photo_msg(DOG, rospy.Time(100, 1), encoding='mono8'))   # skipped with a warning
-    rospy.sleep(0.5)
+    wait_for(lambda: 'image on /test_yolo_a_camera/image skipped' in node.log(), 30, what='the mono8 image skipped')
     pub.publish(photo_msg(PERSON, rospy.Time(200, 5), frame_id='camera_a'))
     wait_for(lambda: received, 30, what='boxes on /test_yolo_a/bounding_boxes')
-    rospy.sleep(0.5)
     with lock:
+        # Boxes for the mono8 image, had there been any, would have come first on this topic.
         assert len(received) == 1            # nothing for the mono8 image
         msg = received[0]
     assert msg.header.stamp == rospy.Time(200, 5) and msg.image_header.stamp == rospy.Time(200, 5)
@@ -139,6 +139,7 @@ def test_bad_model_parameter_is_a_clear_fatal_error(start_node, rospy_node):
 
 
 
+@pytest.mark.e2e     # rostest of test/detector.test (launch/detector.launch)
 def test_rostest_detector_interface(ros_master):
     """test/detector.test (launch/detector.launch with its config) through rostest."""
     result = subprocess.run(['rostest', '--reuse-master', 'yolo_store', 'detector.test'],

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# make demo: the whole yolo_store pipeline on a recorded TUM RGB-D sequence (README "demo").
+# make demo: the whole yolo_store pipeline on a recorded TUM RGB-D sequence (doc/demo.md).
 #   bash tools/demo.sh [DATA]        DATA: a TUM-layout folder (default ../shared/data/tum_fr1_desk)
 # Environment: FRESH=1 forgets the persisted map first; MAX_FRAMES=N plays only N frames;
 # DEMO_OUT=dir (default demo_out); DEMO_RVIZ=headless|display|off (default: display when

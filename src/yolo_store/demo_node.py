@@ -15,7 +15,8 @@ from std_msgs.msg import Bool
 
 from yolo_store import demo_report, timing_report
 from yolo_store.evaluation import load_entries, save_entries
-from yolo_store.srv import GetMaxIndex, GetObjects
+from yolo_store.map_client import ObjectMapClient
+from yolo_store.srv import GetMaxIndex
 from yolo_store.timing_recorder_node import TimingRecorder
 
 TABLE_COLUMNS = ['id', 'shape', 'weight', 'times_seen']
@@ -55,7 +56,7 @@ class Demo:
         self.done = False
         self.recorder = TimingRecorder(os.path.join(self.out, 'timing.csv'), args.timing_topic)
         rospy.Subscriber(args.player + '/done', Bool, self._on_done, queue_size=1)
-        self.get_objects = rospy.ServiceProxy('/object_map/get_objects', GetObjects)
+        self.map = ObjectMapClient('/object_map', timeout=60)
         self.get_max_index = rospy.ServiceProxy('/database/get_max_index', GetMaxIndex)
         if not args.total_frames:
             args.total_frames = playable_frames(args.data, args.total_frames_limit)
@@ -77,8 +78,7 @@ class Demo:
 
     # ---------------------------------------------------------------- map access
     def objects(self):
-        self.get_objects.wait_for_service(timeout=60)
-        return demo_report.entries_from_map_objects(self.get_objects().objects)
+        return demo_report.entries_from_map_objects(self.map.get_objects())
 
     def wait_restored(self):
         """The map as the map node restored it, before any new frame (the player waits for /demo/ready)."""

@@ -47,10 +47,25 @@ class MapStore:
         self.trash.create_index([('through_message_id', pymongo.ASCENDING)])
         self._indexed = True
 
-    def load(self):
-        """(state document or None, object documents) as stored."""
+    def load(self, on_progress=None):
+        """(state document or None, object documents) as stored; ``on_progress(read,
+        total)`` is called as the documents arrive (total from the state, None without)."""
         state = self.collection.find_one({'_id': STATE_ID})
-        docs = list(self.collection.find({'kind': 'object'}))
+        total = None
+        if state is not None:
+            try:
+                total = int(state.get('object_count'))
+            except (TypeError, ValueError):
+                total = None
+        docs = []
+        if on_progress is not None:
+            on_progress(0, total)
+        for doc in self.collection.find({'kind': 'object'}, batch_size=500):
+            docs.append(doc)
+            if on_progress is not None and len(docs) % 500 == 0:
+                on_progress(len(docs), total)
+        if on_progress is not None:
+            on_progress(len(docs), total)
         self.documents_read += len(docs) + (state is not None)
         return state, docs
 

@@ -5,16 +5,18 @@
     rosrun yolo_store pom_query --near 1.0 0.5 0.8 --k 3 [cup]   # the 3 nearest (cups)
     rosrun yolo_store pom_query --nearest cup --to bottle        # the cup nearest to a bottle
 
-Calls ``/object_map/query_objects`` (yolo_store/QueryObjects) and prints a table.
-Exit status 0 with results (or none found), 1 when the map refused the query,
-2 for bad arguments, 3 when the service or the ROS master is not there.
+Calls the map's ``query_objects`` service (``--node``, default ``/object_map``) through
+``map_client.ObjectMapClient`` and prints a table; a map still loading is waited for
+up to ``--timeout``. Exit status 0 with results (or none found), 1 when the map
+refused the query, 2 for bad arguments, 3 when the service or the ROS master is not
+there or the map not loaded within the timeout.
 """
 import argparse
 import datetime
 import math
 import sys
 
-DEFAULT_SERVICE = '/object_map/query_objects'
+DEFAULT_NODE = '/object_map'
 
 
 class UsageError(ValueError):
@@ -38,9 +40,9 @@ def parser():
     p.add_argument('--k', type=int, default=None,
                    help='how many results (default 1 for --nearest and --near without '
                         '--radius, all otherwise)')
-    p.add_argument('--service', default=DEFAULT_SERVICE, help='QueryObjects service (default %(default)s)')
+    p.add_argument('--node', default=DEFAULT_NODE, help='the object_map node (default %(default)s)')
     p.add_argument('--timeout', type=float, default=3.0,
-                   help='seconds to wait for the service (default %(default)s)')
+                   help='seconds to wait for the service and for the map to be loaded (default %(default)s)')
     return p
 
 
@@ -118,8 +120,7 @@ def run(argv=None):
 
     import rosgraph
     import rospy
-    from geometry_msgs.msg import Point
-    from yolo_store.srv import QueryObjects, QueryObjectsRequest
+    from yolo_store.map_client import MapNotReady, ObjectMapClient
 
     master = rosgraph.get_master_uri()
     if not rosgraph.is_master_online(master):
@@ -127,19 +128,12 @@ def run(argv=None):
               'or set ROS_MASTER_URI' % master, file=sys.stderr)
         return 3
     try:
-        rospy.wait_for_service(args.service, timeout=args.timeout)
-    except rospy.ROSException:
-        print('pom_query: service %s is not available (waited %.1f s): is the object_map node '
-              'running? (roslaunch yolo_store yolo_store.launch)' % (args.service, args.timeout),
-              file=sys.stderr)
+        reply = ObjectMapClient(args.node, args.timeout).query(**fields)
+    except MapNotReady as e:
+        print('pom_query: %s' % e, file=sys.stderr)
         return 3
-    req = QueryObjectsRequest(mode=fields['mode'], label=fields['label'],
-                              point=Point(*fields['point']), radius=fields['radius'],
-                              k=fields['k'], reference_label=fields['reference_label'])
-    try:
-        reply = rospy.ServiceProxy(args.service, QueryObjects)(req)
     except (rospy.ServiceException, rospy.ROSException) as e:
-        print('pom_query: calling %s failed: %s' % (args.service, e), file=sys.stderr)
+        print('pom_query: calling %s/query_objects failed: %s' % (args.node, e), file=sys.stderr)
         return 3
     if not reply.success:
         print('pom_query: %s' % reply.message, file=sys.stderr)

@@ -28,6 +28,15 @@ from pymongo import WriteConcern
 import genpy
 from yolo_store.msg import pom_Array
 
+# The oldest pymongo this package is built and tested with (package.xml, tools/requirements.txt).
+# Debian 12's python3-pymongo is 3.11: without this check it fails below, on
+# pymongo.errors.NotPrimaryError (pymongo 3.12).
+PYMONGO_REQUIRED = (4, 6)
+if tuple(pymongo.version_tuple[:2]) < PYMONGO_REQUIRED:
+    raise ImportError('yolo_store needs pymongo >= %d.%d, found %s in %s; install it with pip '
+                      '(pip install "pymongo>=4.6,<5", as tools/requirements.txt does)'
+                      % (PYMONGO_REQUIRED + (pymongo.version, pymongo.__file__)))
+
 log = logging.getLogger(__name__)
 
 STORED_TYPE = pom_Array._type
