@@ -18,10 +18,12 @@ import numpy as np
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(REPO, 'src'))
+sys.path.insert(0, os.path.join(REPO, 'test'))
 
-from yolo_store import darknet  # noqa: E402
-from yolo_store.detector import Detector, models_dir  # noqa: E402
-from yolo_store.tum import load_rgb, read_frames  # noqa: E402
+import darknet_reference  # noqa: E402
+from yolo_store.detection.detector import Detector  # noqa: E402
+from yolo_store.detection.models import models_dir  # noqa: E402
+from yolo_store.conversions.tum import load_rgb, read_frames  # noqa: E402
 
 FRAMES = os.path.join(REPO, '..', 'shared', 'data', 'tum_fr1_desk')
 N_FRAMES = 60
@@ -86,7 +88,7 @@ def main():
 
     models = models_dir()
     with quiet_stderr():
-        ref = darknet.LibDarknet(os.path.join(models, 'yolov3-tiny.cfg'),
+        ref = darknet_reference.LibDarknet(os.path.join(models, 'yolov3-tiny.cfg'),
                                  os.path.join(models, 'yolov3-tiny.weights'), 416, 416)
         ms = median_ms(lambda rgb: ref.detect(rgb, thresh=0.35), images[:N_DARKNET], warmup=1)
     print('darknet_c_ms_median_416x416: %.1f' % ms, flush=True)

@@ -7,7 +7,7 @@ The fused map of those N arrays is written to the ``objects`` collection as the 
 node saves it.  Then:
 
 ``fusion_update_ms_median_<N>``  one update cycle of the map node after one new array
-    was stored: ``MessageStore.iter_since(last fused id)`` + ``FusedMap.update``.
+    was stored: ``ArrayHistory.iter_since(last fused id)`` + ``FusedMap.update``.
     Goal <= 2 ms and flat in N (the thesis re-read the whole collection every cycle).
 ``map_save_ms_median_<N>``       writing the changed objects and the state (journaled).
 ``restart_s_<N>``                start of the object_map_node process to the first
@@ -28,11 +28,11 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'test'))
 
 from tum_detections import tum_pom_arrays  # noqa: E402
-from yolo_store.fusion import FusedMap, FusionConfig, boxes_from_array  # noqa: E402
-from yolo_store.map_store import MapStore  # noqa: E402
-from yolo_store.markers import label_text  # noqa: E402
-from yolo_store.server import LocalServer, free_port  # noqa: E402
-from yolo_store.store import MessageStore, to_document  # noqa: E402
+from yolo_store.mapping.fusion import FusedMap, FusionConfig, boxes_from_array  # noqa: E402
+from yolo_store.storage.object_store import ObjectStore  # noqa: E402
+from yolo_store.mapping.markers import label_text  # noqa: E402
+from yolo_store.storage.local_server import LocalServer, free_port  # noqa: E402
+from yolo_store.storage.history import ArrayHistory, to_document  # noqa: E402
 
 SIZES = (1000, 10000, 100000)
 UPDATES = 20
@@ -123,8 +123,8 @@ def main():
         for n in SIZES:
             server = LocalServer().start()
             try:
-                store = MessageStore(server.uri)
-                maps = MapStore(server.uri)
+                store = ArrayHistory(server.uri)
+                maps = ObjectStore(server.uri)
                 fill(store, arrays, n)
                 fused = fused_map_of(arrays, n, config)
                 maps.replace_all(fused.state_document(), fused.object_documents())

@@ -49,12 +49,13 @@ import benchdoc  # noqa: E402
 import synthetic_room  # noqa: E402
 from helpers import shared_data  # noqa: E402
 from tum_detections import tum_pom_arrays  # noqa: E402
-from yolo_store import lifting, tum  # noqa: E402
-from yolo_store.cloud import depth_to_xyz  # noqa: E402
-from yolo_store.evaluation import MapEntry, evaluate, load_entries  # noqa: E402
-from yolo_store.fusion import FusedMap, FusionConfig, boxes_from_array  # noqa: E402
-from yolo_store.persistence import PersistenceTracker, evidence_step, prepare_frame  # noqa: E402
-from yolo_store.transforms import pose_to_matrix  # noqa: E402
+from yolo_store.mapping import lifting
+from yolo_store import tum  # noqa: E402
+from yolo_store.conversions.cloud import depth_to_xyz  # noqa: E402
+from yolo_store.evaluation.map_quality import MapEntry, evaluate, load_entries  # noqa: E402
+from yolo_store.mapping.fusion import FusedMap, FusionConfig, boxes_from_array  # noqa: E402
+from yolo_store.mapping.existence import ExistenceTracker, evidence_step, prepare_frame  # noqa: E402
+from yolo_store.conversions.transforms import pose_to_matrix  # noqa: E402
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
 RULES_OFF = dict(class_radius_factor=0.0, min_detection_rate=0.0)
@@ -167,7 +168,7 @@ def tum_frames(folder):
 
 def fuse_with_evidence(boxes, frames, config):
     """The map node's loop: fuse each array, then its cloud's evidence (views, removals)."""
-    fused, tracker = FusedMap(config), PersistenceTracker()
+    fused, tracker = FusedMap(config), ExistenceTracker()
     for message_id, (b, frame) in enumerate(zip(boxes, frames), 1):
         result = fused.update_boxes(message_id, b)
         tracker.forget(result.removed)
@@ -216,7 +217,7 @@ def quality_input_sizes(frames, truth):
     """The default map at other detector input sizes, and the detector's median time at
     each size beside them (measured in this run)."""
     import time
-    from yolo_store.detector import Detector
+    from yolo_store.detection.detector import Detector
     for w, h in INPUT_SIZES[1:]:
         boxes = [boxes_from_array(a)[0] for a in tum_pom_arrays(step=1, input_size=(w, h))]
         quality('fr1_desk', 'input_%dx%d' % (w, h), fuse_with_evidence(boxes, frames, FusionConfig()), truth)

@@ -16,13 +16,14 @@ from std_msgs.msg import Header
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'test'))
 from helpers import shared_data  # noqa: E402
-from yolo_store import lifting, tum  # noqa: E402
-from yolo_store.cloud import arrays_to_cloud, cloud_to_arrays, depth_to_xyz  # noqa: E402
-from yolo_store.detector import Detector  # noqa: E402
-from yolo_store.image import rgb_to_image  # noqa: E402
-from yolo_store.object_mapping_node import build_pom_array  # noqa: E402
-from yolo_store.transforms import pose_to_matrix  # noqa: E402
-from yolo_store.yolo_node import boxes_message  # noqa: E402
+from yolo_store.mapping import lifting
+from yolo_store import tum  # noqa: E402
+from yolo_store.conversions.cloud import arrays_to_cloud, cloud_to_arrays, depth_to_xyz  # noqa: E402
+from yolo_store.detection.detector import Detector  # noqa: E402
+from yolo_store.conversions.image import rgb_to_image  # noqa: E402
+from yolo_store.nodes.object_mapping import build_pom_array  # noqa: E402
+from yolo_store.conversions.transforms import pose_to_matrix  # noqa: E402
+from yolo_store.nodes.yolo import boxes_message  # noqa: E402
 
 FRAMES = 40
 REPEATS = 3

@@ -12,8 +12,9 @@ import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'test'))
 from helpers import shared_data  # noqa: E402
-from yolo_store import lifting, mapping_eval  # noqa: E402
-from yolo_store.detector import Detector  # noqa: E402
+from yolo_store.mapping import lifting
+from yolo_store import mapping_eval  # noqa: E402
+from yolo_store.detection.detector import Detector  # noqa: E402
 
 LABELS = {'keyboard', 'tvmonitor', 'laptop', 'cup', 'mouse', 'chair', 'book'}
 

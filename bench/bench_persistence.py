@@ -13,8 +13,8 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'test'))
 
 from rendered_scene import BOTTLE, CUP, VASE, camera_pose, render  # noqa: E402
-from yolo_store.persistence import (  # noqa: E402
-    PersistenceBelief, PersistenceTracker, estimate_intrinsics, prepare_frame)
+from yolo_store.mapping.existence import (  # noqa: E402
+    PersistenceBelief, ExistenceTracker, estimate_intrinsics, prepare_frame)
 
 
 def median_ms(fn, repeat):
@@ -37,7 +37,7 @@ def main():
         # Objects spread over the table and the room, a third of them in view.
         objects = [{'id': i, 'position': (rng.uniform(0.5, 3.0), rng.uniform(-2, 2), rng.uniform(0.7, 1.0)),
                     'size': (0.1, 0.1, 0.15), 'first_seen_ns': 0, 'last_seen_ns': 0} for i in range(n)]
-        tracker = PersistenceTracker()
+        tracker = ExistenceTracker()
         for o in objects:
             tracker.belief(o)
         stamp = [1]

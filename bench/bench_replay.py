@@ -27,7 +27,7 @@ def main():
     if not os.path.isdir(data):
         sys.exit('bench_replay: no sequence at %s' % data)
 
-    from yolo_store.server import free_port
+    from yolo_store.storage.local_server import free_port
     home = tempfile.mkdtemp(prefix='bench_replay_')
     master_port, db_port = free_port(), free_port()
     env = dict(os.environ, ROS_HOME=home, ROS_MASTER_URI='http://localhost:%d' % master_port)

@@ -1,6 +1,6 @@
 """Storage benchmark: store and read-since latency at 1k, 10k and 100k stored arrays.
 
-Prints ``store_ms_median_<N>``, ``store_ms_p99_<N>`` (one MessageStore.insert of a
+Prints ``store_ms_median_<N>``, ``store_ms_p99_<N>`` (one ArrayHistory.insert of a
 10-box pom_Array, journaled, with id assignment) and ``read_since_ms_median_<N>``
 (``iter_since`` of the 10 newest arrays, as the map node reads new arrays) for
 N = 1000, 10000, 100000.  Goal: flat within 2x from 1k to 100k.
@@ -13,8 +13,8 @@ import genpy
 import numpy as np
 
 from yolo_store.msg import pom_Array, pom_msg
-from yolo_store.server import LocalServer
-from yolo_store.store import MessageStore, to_document
+from yolo_store.storage.local_server import LocalServer
+from yolo_store.storage.history import ArrayHistory, to_document
 
 SIZES = (1000, 10000, 100000)
 BOXES = 10
@@ -50,7 +50,7 @@ def fill(store, first, last):
 
 def main():
     server = LocalServer().start()
-    store = MessageStore(server.uri)
+    store = ArrayHistory(server.uri)
     try:
         for n in SIZES:
             start = store.max_index() + 1

@@ -42,7 +42,7 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from yolo_store.server import LocalServer, free_port  # noqa: E402
+from yolo_store.storage.local_server import LocalServer, free_port  # noqa: E402
 
 TIERS = ('unit', 'db', 'ros', 'e2e')        # lowest first
 DB_FIXTURES = {'mongo_server'}

@@ -6,7 +6,7 @@ import os
 import yaml
 
 from helpers import REPO, wait_for
-from yolo_store.map_store import MapStore
+from yolo_store.storage.object_store import ObjectStore
 from yolo_store.msg import StageTiming
 
 
@@ -86,7 +86,7 @@ class Pipeline:
         """Until the map node has fused every stored array; returns the map's objects."""
         from yolo_store.srv import GetMaxIndex
         max_index = self.rospy.ServiceProxy(self.ns + '/database/get_max_index', GetMaxIndex)().max_index
-        store = MapStore(self.uri)
+        store = ObjectStore(self.uri)
         try:
             wait_for(lambda: (store.collection.find_one({'_id': 'map_state'}) or {}).get('last_message_id', -1)
                      >= max_index, timeout, what='the map node to fuse %d arrays' % max_index)
@@ -95,7 +95,7 @@ class Pipeline:
         return self.objects()
 
     def objects(self):
-        from yolo_store.map_client import ObjectMapClient
+        from yolo_store.client import ObjectMapClient
         return sorted(ObjectMapClient(self.ns + '/object_map', timeout=20).get_objects(), key=lambda o: o.id)
 
 

@@ -14,10 +14,10 @@ import math
 import numpy as np
 
 from rendered_scene import H, W, camera_pose, render
-from yolo_store import lifting
-from yolo_store.evaluation import MapEntry
-from yolo_store.fusion import Box, FusedMap
-from yolo_store.persistence import PersistenceTracker, evidence_step, prepare_frame
+from yolo_store.mapping import lifting
+from yolo_store.evaluation.map_quality import MapEntry
+from yolo_store.mapping.fusion import Box, FusedMap
+from yolo_store.mapping.existence import ExistenceTracker, evidence_step, prepare_frame
 
 TABLE = ((0.8, 1.9), (-1.0, 1.0))
 WALL_X = 3.55
@@ -117,7 +117,7 @@ def observe(frames=120, seed=1, mislabels=3):
 def room_map(observations, config, lift_params=lifting.LiftParams(), evidence=True):
     """The FusedMap of the observations, lifted, fused and (with ``evidence``) checked
     against each cloud as the object_mapping and object_map nodes do."""
-    fused, tracker = FusedMap(config), PersistenceTracker()
+    fused, tracker = FusedMap(config), ExistenceTracker()
     for k, (pose, xyz, dets) in enumerate(observations):
         stamp_ns = (k + 1) * 33000000
         lifted = lifting.lift_boxes(xyz, [b for _, b in dets], pose, params=lift_params,

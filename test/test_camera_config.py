@@ -11,9 +11,9 @@ import pytest
 import yaml
 
 from helpers import REPO, shared_data, wait_for
-from yolo_store import tum
-from yolo_store.cloud import cloud_to_arrays, depth_to_xyz
-from yolo_store.evaluation import load_entries
+from yolo_store.conversions import tum
+from yolo_store.conversions.cloud import cloud_to_arrays, depth_to_xyz
+from yolo_store.evaluation.map_quality import load_entries
 
 from test_tum_player import Capture, player_params
 
@@ -157,7 +157,8 @@ def test_player_replays_a_millimetre_half_resolution_sequence(rospy_node, start_
     the original sequence's points (within the 0.5 mm of rounding to millimetres) and the
     sequence's CameraInfo; the demo's floor cloud uses the same values."""
     rospy = rospy_node
-    from yolo_store import demo_node, demo_report
+    from yolo_store.nodes import demo
+    from yolo_store.evaluation import demo_report
     from yolo_store.msg import StageTiming
     folder, frames = half_mm_sequence
     ns, name = '/test_camera_half', 'test_camera_half'
@@ -186,7 +187,7 @@ def test_player_replays_a_millimetre_half_resolution_sequence(rospy_node, start_
         assert 'depth = PNG value / 1000, fx 262.5 fy 262.5 cx 159.75 cy 119.75 (%s/camera.yaml)' % folder \
             in player.log()
         # The demo back-projects the sequence for its top view with what the player used.
-        camera = demo_node.player_camera('/' + name, folder)
+        camera = demo.player_camera('/' + name, folder)
         assert camera == HALF
         points, _ = demo_report.floor_cloud(folder, every=1, stride=3, depth_scale=camera['depth_scale'],
                                             intrinsics=camera, max_range=100.0)

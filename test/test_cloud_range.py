@@ -7,10 +7,10 @@ from std_msgs.msg import Header
 
 from test_lifting_real import OBJECTS, check_on_object
 from test_object_mapping_node import BLEACH_BOX, milk_scene
-from yolo_store import lifting
-from yolo_store.cloud import limit_range
+from yolo_store.mapping import lifting
+from yolo_store.conversions.cloud import limit_range
 from yolo_store.msg import BoundingBox
-from yolo_store.object_mapping_node import build_pom_array, drop_implausible
+from yolo_store.nodes.object_mapping import build_pom_array, drop_implausible
 
 OTHER_BOX = OBJECTS['detergent_bottle'][1]
 

@@ -17,8 +17,8 @@ import pytest
 from helpers import wait_for
 from roslaunch_rig import DatabaseLaunch, processes_serving
 from yolo_store.msg import pom_Array, pom_msg
-from yolo_store.server import free_port, server_uri
-from yolo_store.map_client import ObjectMapClient
+from yolo_store.storage.local_server import free_port, server_uri
+from yolo_store.client import ObjectMapClient
 from yolo_store.srv import StorePomArray
 
 PASSWORD_ENV = 'YOLO_STORE_MONGODB_PASSWORD'   # the launch files' default name

@@ -9,8 +9,11 @@ import onnx
 import onnxruntime as ort
 import pytest
 
-from yolo_store import darknet
-from yolo_store.detector import models_dir as installed_models
+from yolo_store.detection import darknet
+from yolo_store.detection.labels import read_names
+from yolo_store.detection.models import models_dir as installed_models
+
+import darknet_reference
 
 DEBIAN_CFG = '/usr/share/darknet/cfg'
 
@@ -191,7 +194,7 @@ def test_yolov3_tiny_real_weights_convert_exactly():
     cfg, weights = os.path.join(d, 'yolov3-tiny.cfg'), os.path.join(d, 'yolov3-tiny.weights')
     # the official file: 20-byte header, then exactly the values the cfg needs
     assert darknet.expected_weight_count(cfg) * 4 + 20 == os.path.getsize(weights) == 35434956
-    model = darknet.convert(cfg, weights, names=darknet.read_names(os.path.join(d, 'coco.names')))
+    model = darknet.convert(cfg, weights, names=read_names(os.path.join(d, 'coco.names')))
     meta = {p.key: p.value for p in model.metadata_props}
     assert meta['weights_sha256'].startswith('dccea06f')
     assert json.loads(meta['names'])[:3] == ['person', 'bicycle', 'car']
@@ -220,7 +223,7 @@ def test_yolov2_tiny_random_weights_match_libdarknet(tmp_path):
     x, (ours,) = run(model, 224, 224)
     assert ours.shape == (1, 425, 7, 7)
 
-    with darknet.LibDarknetProcess(cfg, weights, 224, 224) as ref:
+    with darknet_reference.LibDarknetProcess(cfg, weights, 224, 224) as ref:
         theirs = ref.predict(x, ours.size).reshape(5, 85, 7, 7)
     # darknet's region layer activates in place: logistic x, y, objectness; softmax classes
     mine = ours.reshape(5, 85, 7, 7).astype(np.float64)
@@ -312,7 +315,7 @@ def test_shortcut_upsample_route_and_spp_pool_match_libdarknet(tmp_path):
     assert head['stride'] == 2 and head['anchors'] == [[10, 14], [23, 27], [37, 58]]
     x, (ours,) = run(model, 96, 64, seed=5)
     assert ours.shape == (1, 18, 32, 48)
-    with darknet.LibDarknetProcess(str(cfg), weights) as ref:
+    with darknet_reference.LibDarknetProcess(str(cfg), weights) as ref:
         theirs = ref.predict(x, ours.size).reshape(3, 6, 32, 48)
     # darknet's yolo layer applies the logistic to x, y, objectness and classes in place
     mine = ours.reshape(3, 6, 32, 48).astype(np.float64)

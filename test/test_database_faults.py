@@ -15,8 +15,8 @@ import pytest
 from helpers import wait_for
 from yolo_store.msg import pom_Array, pom_msg
 from yolo_store.srv import GetMaxIndex, StorePomArray
-from yolo_store.spool import Spool
-from yolo_store.store import MessageStore, to_document, to_message
+from yolo_store.storage.spool import Spool
+from yolo_store.storage.history import ArrayHistory, to_document, to_message
 
 
 def make_array(tag, seq, n=2, label='cup'):
@@ -141,7 +141,7 @@ def test_server_killed_while_streaming_loses_nothing(start_node, rospy_node, mon
     given = [i for i in producer.acked.values() if i]
     assert len(given) == len(set(given)) and len(given) >= 300
     assert list(producer.acked.values()).count(0) >= 300  # spooled: acknowledged without an id
-    db = MessageStore(mongo_server.uri)
+    db = ArrayHistory(mongo_server.uri)
     wait_for(lambda: db.max_index() == 1000 and not (tmp_path / 'spool' / 'db.spool').stat().st_size,
              60, what='the spooled arrays flushed to the restarted server')
     assert len(check_exactly_once(db, [producer])) == 1000
@@ -167,7 +167,7 @@ def test_node_killed_while_streaming_loses_nothing(start_node, rospy_node, mongo
     producer.run(1000)
     crasher.join(60)
     assert producer.retries >= 1  # the node really was away mid-stream
-    db = MessageStore(mongo_server.uri)
+    db = ArrayHistory(mongo_server.uri)
     assert len(check_exactly_once(db, [producer])) == 1000
     assert db.max_index() == 1000
     db.close()
@@ -188,7 +188,7 @@ def test_node_killed_during_an_outage_replays_its_spool(start_node, rospy_node, 
     assert sorted(producer.acked.values()) == list(range(1, 21))
     assert set(more.acked.values()) == set(after.acked.values()) == {0}  # spooled: no id given
     mongo_server.start()
-    db = MessageStore(mongo_server.uri)
+    db = ArrayHistory(mongo_server.uri)
     wait_for(lambda: db.max_index() == 150, 60, what='the replayed spool flushed')
     assert len(check_exactly_once(db, [producer, more, after])) == 150
     learn_spooled_ids(db, [more, after])
@@ -211,7 +211,7 @@ def test_two_producers_at_once_get_unique_ids(start_node, rospy_node, mongo_serv
         t.join(120)
     ids = [i for p in producers for i in p.acked.values()]
     assert len(ids) == 400 and len(set(ids)) == 400
-    db = MessageStore(mongo_server.uri)
+    db = ArrayHistory(mongo_server.uri)
     assert len(check_exactly_once(db, producers)) == 400
     assert db.max_index() == 400
     db.close()
@@ -221,7 +221,7 @@ def test_bad_input_is_stored_or_rejected_clearly_and_the_node_keeps_running(
         start_node, rospy_node, mongo_server, tmp_path):
     node = start_database(start_node, rospy_node, mongo_server, tmp_path, '/test_dbf_5')
     store = rospy_node.ServiceProxy('/test_dbf_5/store', StorePomArray)
-    db = MessageStore(mongo_server.uri)
+    db = ArrayHistory(mongo_server.uri)
 
     nan = make_array('bad', 1, n=3)
     nan.msgs[1].y = float('nan')
@@ -272,7 +272,7 @@ def test_message_ids_beyond_int32_are_refused_and_nothing_is_stored(start_node, 
     node = start_database(start_node, rospy_node, mongo_server, tmp_path, '/test_dbf_6')
     store = rospy_node.ServiceProxy('/test_dbf_6/store', StorePomArray)
     get_max = rospy_node.ServiceProxy('/test_dbf_6/get_max_index', GetMaxIndex)
-    db = MessageStore(mongo_server.uri)
+    db = ArrayHistory(mongo_server.uri)
     # 2**31 - 1 fits the int32 field, but the next id (GetMaxIndex + 1) would not.
     last = make_array('last', 1)
     last.message_id = 2 ** 31 - 1
@@ -305,7 +305,7 @@ def test_message_ids_beyond_int32_are_refused_and_nothing_is_stored(start_node, 
 
 def test_get_max_index_works_with_ids_beyond_int32_left_by_an_older_version(
         start_node, rospy_node, mongo_server, tmp_path):
-    db = MessageStore(mongo_server.uri)
+    db = ArrayHistory(mongo_server.uri)
     db.insert(make_array('old', 1), message_id=5)
     # An older version stored a requested 2**31 - 1, assigned 2**31 after it and raised the counter.
     db.collection.insert_many([to_document(make_array('old', seq), message_id=i)
@@ -387,7 +387,7 @@ def test_a_hung_server_is_detected_within_server_timeout_and_the_array_spooled(
         assert node.running()
     finally:
         thaw(mongo_server)
-    db = MessageStore(mongo_server.uri)
+    db = ArrayHistory(mongo_server.uri)
     wait_for(lambda: db.max_index() == 4 and not spool.stat().st_size, 30, what='the spooled array flushed')
     again = store(make_array('hung', 1))  # the same array again: answered with its id, not a copy
     assert again.success and again.message_id == 4
@@ -424,7 +424,7 @@ def test_two_database_nodes_of_one_environment_lose_nothing_and_every_id_names_i
         thaw(mongo_server)
     time.sleep(0.05)
     b.kill9()
-    db = MessageStore(mongo_server.uri)
+    db = ArrayHistory(mongo_server.uri)
     settle(lambda: db.collection.count_documents({'header.frame_id': 'robot_a'}), 60, 30)  # A's spool flushed
     b.start()  # replays its own spool (what was not flushed before the kill)
     rospy_node.wait_for_service('/test_dbf_8b/store', 30)
@@ -470,7 +470,7 @@ def test_arrays_spooled_by_an_older_version_at_the_shared_default_path_are_store
     node = start_node('database_node', name='/test_dbf_11',
                       params={'mongodb_uri': mongo_server.uri, 'environment': environment})
     rospy_node.wait_for_service('/test_dbf_11/store', 30)
-    db = MessageStore(mongo_server.uri)
+    db = ArrayHistory(mongo_server.uri)
     wait_for(lambda: db.max_index() == 2, 30, what='the adopted spool flushed')
     assert [(d['message_id'], d['header']['seq']) for d in db.iter_all()] == [(1, 1), (2, 2)]
     assert os.path.getsize(legacy) == 0

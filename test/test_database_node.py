@@ -11,9 +11,9 @@ import pytest
 
 from helpers import wait_for
 from yolo_store.msg import pom_Array, pom_msg
-from yolo_store.server import free_port
+from yolo_store.storage.local_server import free_port
 from yolo_store.srv import GetMaxIndex, StorePomArray
-from yolo_store.store import MessageStore, to_message
+from yolo_store.storage.history import ArrayHistory, to_message
 
 
 def make_array(label='cup', n=3, seed=0, message_id=0):
@@ -56,7 +56,7 @@ def test_store_max_index_and_read_back_field_by_field(start_node, rospy_node, mo
     assert [r.message_id for r in replies] == [1, 2, 3]
     assert get_max().max_index == 3
 
-    db = MessageStore(mongo_server.uri)
+    db = ArrayHistory(mongo_server.uri)
     docs = list(db.iter_since(0))
     assert [d['message_id'] for d in docs] == [1, 2, 3]
     for a, doc in zip(sent, docs):
@@ -105,7 +105,7 @@ def test_topic_producers_and_requested_ids(start_node, rospy_node, mongo_server,
     assert again.success and again.message_id == 5
     assert get_max().max_index == 6
 
-    db = MessageStore(mongo_server.uri)
+    db = ArrayHistory(mongo_server.uri)
     docs = {d['message_id']: to_message(d) for d in db.iter_all()}
     assert sorted(docs) == [1, 5, 6]
     assert docs[1].msgs[0].label.name == 'topic'
@@ -117,7 +117,7 @@ def test_topic_producers_and_requested_ids(start_node, rospy_node, mongo_server,
 def test_max_index_counts_arrays_written_by_other_clients(start_node, rospy_node, mongo_server, tmp_path):
     _, store, get_max = start_database(start_node, rospy_node, mongo_server, tmp_path, '/test_db_3')
     assert store(make_array(seed=1)).message_id == 1
-    other = MessageStore(mongo_server.uri)
+    other = ArrayHistory(mongo_server.uri)
     assert other.insert(make_array('cli', seed=2), message_id=20) == 20
     assert get_max().max_index == 20
     assert store(make_array(seed=3)).message_id == 21
@@ -154,7 +154,7 @@ def store_from_a_process(name, service, array, times):
 def test_a_retry_is_never_a_second_copy_whatever_id_it_asks_for(start_node, rospy_node, mongo_server, tmp_path):
     node, store, get_max = start_database(start_node, rospy_node, mongo_server, tmp_path, '/test_db_4',
                                           {'retry_initial_s': 0.1, 'retry_max_s': 0.5, 'server_timeout_s': 1.0})
-    db = MessageStore(mongo_server.uri)
+    db = ArrayHistory(mongo_server.uri)
     first = store(make_array('cup', seed=1))               # message_id 0: the node assigns one
     retry = make_array('cup', seed=1, message_id=get_max().max_index + 1)
     retry.header.seq = 77                                   # seq and the id asked for are not part of the key
@@ -211,7 +211,7 @@ def _children(pid):
 
 def test_mongo_server_node_serves_the_environment_dir_restarts_and_stops(start_node, rospy_node, tmp_path):
     import pymongo
-    from yolo_store.server import server_uri
+    from yolo_store.storage.local_server import server_uri
     port = free_port()
     uri = server_uri('127.0.0.1', port)
     ros_home = tmp_path / 'home'

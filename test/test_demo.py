@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from helpers import REPO, shared_data
-from yolo_store import tum
-from yolo_store.demo_report import compare_maps, floor_cloud, object_table
-from yolo_store.evaluation import MapEntry, load_entries
-from yolo_store.transforms import apply, pose_to_matrix
+from yolo_store.conversions import tum
+from yolo_store.evaluation.demo_report import compare_maps, floor_cloud, object_table
+from yolo_store.evaluation.map_quality import MapEntry, load_entries
+from yolo_store.conversions.transforms import apply, pose_to_matrix
 
 
 def E(label, x, y, z, **extra):

@@ -9,11 +9,14 @@ import pytest
 import skimage.data
 from onnx import TensorProto, helper, numpy_helper
 
-from yolo_store import darknet
-from yolo_store.detector import models_dir as installed_models
-from yolo_store.detector import (Detection, Detector, DetectorError, canonical_label, decode_darknet_head,
+from yolo_store.detection import darknet
+from yolo_store.detection.labels import canonical_label
+from yolo_store.detection.models import models_dir as installed_models
+
+import darknet_reference
+from yolo_store.detection.detector import (Detection, Detector, DetectorError, decode_darknet_head,
                                  letterbox_geometry, nms, output_layout)
-from yolo_store.tum import read_frames, load_rgb
+from yolo_store.conversions.tum import read_frames, load_rgb
 
 from helpers import shared_data
 
@@ -36,7 +39,7 @@ def photo(path):
 @pytest.fixture(scope='module')
 def reference():
     d = models_dir()
-    with darknet.LibDarknetProcess(os.path.join(d, 'yolov3-tiny.cfg'), os.path.join(d, 'yolov3-tiny.weights')) as ref:
+    with darknet_reference.LibDarknetProcess(os.path.join(d, 'yolov3-tiny.cfg'), os.path.join(d, 'yolov3-tiny.weights')) as ref:
         yield ref
 
 
@@ -370,7 +373,7 @@ def test_darknet_cfg_model_is_converted_in_memory():
 
 
 def test_detections_are_drawn_on_a_copy():
-    from yolo_store.detector import Detection, class_colour, draw_detections
+    from yolo_store.detection.detector import Detection, class_colour, draw_detections
     rgb = np.full((120, 160, 3), 200, np.uint8)
     d = Detection('cup', 0.87, 40.2, 30.0, 100.0, 90.0, 41)
     out = draw_detections(rgb, [d])

@@ -7,8 +7,9 @@ import pytest
 
 from conftest import _node_executable
 
-from yolo_store.evaluation import (EvaluationError, MapEntry, evaluate, load_entries, match,
-                                   entries_from_documents, save_entries, run)
+from yolo_store.cli.evaluate_map import run
+from yolo_store.evaluation.map_quality import (EvaluationError, MapEntry, entries_from_documents, evaluate,
+                                               load_entries, match, save_entries)
 
 
 def E(label, x, y, z, **kw):

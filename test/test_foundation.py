@@ -9,8 +9,11 @@ import pytest
 from sensor_msgs.msg import Image, PointCloud2, PointField
 
 from helpers import shared_data
-from yolo_store import cloud, image, transforms, tum
-from yolo_store.server import LocalServer
+from yolo_store.conversions import cloud
+from yolo_store.conversions import image
+from yolo_store.conversions import transforms
+from yolo_store.conversions import tum
+from yolo_store.storage.local_server import LocalServer
 
 
 # ---- cloud -------------------------------------------------------------------------------

@@ -5,7 +5,7 @@ from types import SimpleNamespace as NS
 
 import pytest
 
-from yolo_store.fusion import (Box, FusedMap, FusionConfig, FusionConfigError, boxes_from_array,
+from yolo_store.mapping.fusion import (Box, FusedMap, FusionConfig, FusionConfigError, boxes_from_array,
                                fuse_all)
 
 
@@ -636,7 +636,7 @@ def test_class_names_in_coco_spelling_are_the_detector_labels():
 
 def test_markers_shapes_colours_labels_stable_ids_and_deletes():
     from visualization_msgs.msg import Marker
-    from yolo_store.markers import MarkerBuilder
+    from yolo_store.mapping.markers import MarkerBuilder
     fused = FusedMap()
     fused.update_boxes(1, [box(0.0, 0, 0, l=0.1, label='apple'), box(0.4, 0, 0, l=0.1, label='bottle'),
                            box(2.0, 0, 1.0, size=(0.4, 0.2, 0.1), label='book')])

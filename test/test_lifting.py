@@ -1,10 +1,10 @@
-"""Unit tests of yolo_store.lifting on hand-made organized clouds with known answers."""
+"""Unit tests of yolo_store.mapping.lifting on hand-made organized clouds with known answers."""
 import numpy as np
 import pytest
 
-from yolo_store import lifting
-from yolo_store.cloud import depth_to_xyz
-from yolo_store.lifting import LiftParams
+from yolo_store.mapping import lifting
+from yolo_store.conversions.cloud import depth_to_xyz
+from yolo_store.mapping.lifting import LiftParams
 
 F = 500.0
 CX, CY = 320.0, 240.0

@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from helpers import shared_data
-from yolo_store import lifting, mapping_eval, pcd
-from yolo_store.detector import Detector
+from yolo_store.mapping import lifting
+from yolo_store.evaluation import lifting_spread
+from yolo_store.conversions import pcd
+from yolo_store.detection.detector import Detector
 
 # 2D boxes (xmin, ymin, xmax, ymax) of the objects in the clouds' RGB images.
 # The bottles are the boxes the project's detector (yolov3-tiny, COCO "bottle")
@@ -138,15 +140,15 @@ def test_pcd_rgb_matches_the_points():
 @functools.lru_cache(maxsize=None)
 def fr1_desk_observations(step=4):
     detector = Detector(conf_threshold=0.35)
-    return mapping_eval.observe_sequence(shared_data('tum_fr1_desk'), detector, step=step,
+    return lifting_spread.observe_sequence(shared_data('tum_fr1_desk'), detector, step=step,
                                          labels={'keyboard', 'tvmonitor', 'laptop', 'cup', 'mouse', 'chair'})
 
 
 @pytest.mark.slow     # about 14 s, 7 s of it fr1_desk_observations()
 def test_fr1_desk_static_objects_agree_over_the_sequence():
     obs = fr1_desk_observations()
-    groups = mapping_eval.group_objects(obs, min_count=8)
-    rows = mapping_eval.spread_table(obs, groups)
+    groups = lifting_spread.group_objects(obs, min_count=8)
+    rows = lifting_spread.spread_table(obs, groups)
     for label, n, row in rows:
         print('%-10s %3d common  ' % (label, n) + '  '.join(
             '%s: %.1f cm (common) %.1f cm (own, %d)' % (e, v[0] * 100, v[1] * 100, v[2]) for e, v in row.items()))
@@ -163,7 +165,7 @@ def test_fr1_desk_static_objects_agree_over_the_sequence():
 def test_fr1_desk_cluster_lifts_monitors_and_laptops_the_thesis_loses():
     # Kinect v1 gives no depth on many screen pixels: the thesis's cross hits NaN
     # holes larger than its 3 rings, the cluster estimator uses the whole box.
-    frac = mapping_eval.lifted_fraction(fr1_desk_observations())
+    frac = lifting_spread.lifted_fraction(fr1_desk_observations())
     print(frac)
     for label in ('tvmonitor', 'laptop'):
         # (min_fill drops the boxes whose centre cluster is a fragment: 12-20 % of these)

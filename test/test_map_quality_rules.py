@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from rendered_scene import camera_pose, pixel_box, render
-from yolo_store import lifting
-from yolo_store.fusion import Box, FusedMap, FusionConfig
-from yolo_store.persistence import PersistenceTracker, evidence_step, prepare_frame
+from yolo_store.mapping import lifting
+from yolo_store.mapping.fusion import Box, FusedMap, FusionConfig
+from yolo_store.mapping.existence import ExistenceTracker, evidence_step, prepare_frame
 
 NO_TABLE = ((10.0, 10.1), (10.0, 10.1))
 SIZED = lifting.LiftParams(class_sizes=True)     # the size fit (off by default)
@@ -123,9 +123,9 @@ def test_a_box_none_of_whose_clusters_fits_its_class_is_dropped_naming_why():
 
 
 def test_class_sizes_cover_every_coco_class_with_ordered_ranges():
-    from yolo_store.class_sizes import CLASS_SIZES
-    from yolo_store.darknet import read_names
-    from yolo_store.detector import resolve_model_file
+    from yolo_store.mapping.class_sizes import CLASS_SIZES
+    from yolo_store.detection.labels import read_names
+    from yolo_store.detection.models import resolve_model_file
     names = read_names(resolve_model_file('coco.names'))
     assert sorted(CLASS_SIZES) == sorted(names)
     for label, s in CLASS_SIZES.items():
@@ -206,7 +206,7 @@ def _rate_scene(config, mislabel_frames, frames=150):
     ``mislabel_frames``.  Returns the confirmed labels and the map."""
     picture = ((1.6, 0.3, 0.75 + 0.1), (0.03, 0.25, 0.2))
     cup = ((1.6, -0.3, 0.75 + 0.05), (0.08, 0.08, 0.1))
-    fused, tracker = FusedMap(config), PersistenceTracker()
+    fused, tracker = FusedMap(config), ExistenceTracker()
     for k in range(frames):
         pose = camera_pose(position=(0.0, -0.3 + 0.6 * k / (frames - 1), 1.2), tilt_deg=15.0)
         xyz = render(pose, [picture, cup])
@@ -244,7 +244,7 @@ def test_a_label_seen_in_3_of_3_views_is_shown():
 
 @pytest.mark.parametrize('value', [-0.1, 1.5, float('nan')])
 def test_bad_rule_parameters_are_refused_naming_them(value):
-    from yolo_store.fusion import FusionConfigError
+    from yolo_store.mapping.fusion import FusionConfigError
     for name in ('min_detection_rate', 'class_radius_factor'):
         with pytest.raises(FusionConfigError, match=name):
             FusionConfig(**{name: value})

@@ -16,7 +16,7 @@ import pytest
 from helpers import wait_for
 from roslaunch_rig import DatabaseLaunch, processes_serving, wait_gone
 from yolo_store.msg import pom_Array, pom_msg
-from yolo_store.server import free_port, server_command, server_uri, wait_ready
+from yolo_store.storage.local_server import free_port, server_command, server_uri, wait_ready
 from yolo_store.srv import StorePomArray
 
 

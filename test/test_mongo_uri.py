@@ -10,9 +10,9 @@ import pymongo
 import pymongo.errors
 import pytest
 
-from yolo_store.mongo_uri import (CredentialsError, mask_uri, resolve, ros_client_uri, with_password,
+from yolo_store.storage.mongo_uri import (CredentialsError, mask_uri, resolve, ros_client_uri, with_password,
                                   without_credentials)
-from yolo_store.server import LocalServer, bind_host, server_uri
+from yolo_store.storage.local_server import LocalServer, bind_host, server_uri
 
 URI = 'mongodb://yolo@127.0.0.1:62345/?directConnection=true&authSource=admin'
 HARD = 'p@ss:w/rd%+ &x'
@@ -158,7 +158,7 @@ def test_local_server_with_a_user_creates_it_once_and_follows_a_new_password(tmp
 @pytest.mark.db      # a LocalServer in a subprocess
 def test_the_server_process_dies_with_the_process_that_started_it(tmp_path):
     """kill -9 of the starting process: the server gets SIGKILL (PR_SET_PDEATHSIG)."""
-    code = ('import sys, time; from yolo_store.server import LocalServer\n'
+    code = ('import sys, time; from yolo_store.storage.local_server import LocalServer\n'
             's = LocalServer(data_dir=sys.argv[1]).start()\n'
             'print(s.proc.pid, flush=True); time.sleep(120)\n')
     starter = subprocess.Popen([sys.executable, '-c', code, str(tmp_path / 'db')], stdout=subprocess.PIPE,
@@ -182,7 +182,7 @@ def test_a_server_started_from_a_short_lived_thread_outlives_the_thread(tmp_path
     """The death signal follows the process, not the thread that called start()."""
     import threading
     import time
-    from yolo_store.server import wait_ready
+    from yolo_store.storage.local_server import wait_ready
     server = LocalServer(data_dir=str(tmp_path / 'db'))
     try:
         t = threading.Thread(target=server.start)

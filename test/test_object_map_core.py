@@ -7,11 +7,11 @@ import time
 import genpy
 import pytest
 
-from yolo_store.fusion import FusedMap, FusionConfig
-from yolo_store.map_store import MapStore
+from yolo_store.mapping.fusion import FusedMap, FusionConfig
+from yolo_store.storage.object_store import ObjectStore
 from yolo_store.msg import pom_Array, pom_msg
-from yolo_store.object_map import NOT_LOADED, ObjectMap
-from yolo_store.store import MessageStore
+from yolo_store.mapping.object_map import NOT_LOADED, ObjectMap
+from yolo_store.storage.history import ArrayHistory
 
 PLACES = [(0.6 * i, 0.5, 0.8) for i in range(8)]   # eight cups 0.6 m apart
 
@@ -34,19 +34,19 @@ def cups_array(seq, places=PLACES):
 class Stores:
     def __init__(self, uri):
         self.uri = uri
-        self.history = MessageStore(uri)
+        self.history = ArrayHistory(uri)
         self.made = []
 
-    def object_map(self, map_store=None, **kw):
-        store = map_store or MapStore(self.uri)
-        m = ObjectMap(FusionConfig(min_times_seen=1), MessageStore(self.uri), store, **kw)
+    def object_map(self, object_store=None, **kw):
+        store = object_store or ObjectStore(self.uri)
+        m = ObjectMap(FusionConfig(min_times_seen=1), ArrayHistory(self.uri), store, **kw)
         self.made.append(m)
         return m
 
     def close(self):
         for m in self.made:
             m.history.close()
-            m.map_store.close()
+            m.object_store.close()
         self.history.close()
 
 
@@ -58,7 +58,7 @@ def stores(mongo_server):
 
 
 def stored_object_ids(uri):
-    store = MapStore(uri)
+    store = ObjectStore(uri)
     try:
         state, docs = store.load()
         return state, sorted(d['object_id'] for d in docs)
@@ -78,14 +78,14 @@ def test_not_ready_until_the_stored_map_is_loaded_then_the_same_map(stores):
 
     second = stores.object_map()
     progress = []
-    load = second.map_store.load
+    load = second.object_store.load
 
     def load_and_listen(on_progress=None):
         def listen(read, total):
             on_progress(read, total)
             progress.append((read, total, second.not_ready_message()))
         return load(on_progress=listen)
-    second.map_store.load = load_and_listen
+    second.object_store.load = load_and_listen
     assert second.restore(threading.Event())
     assert second.ready          # a stored map: ready as soon as it is loaded
     # While loading it said how far it was, in objects of the stored map.
@@ -117,8 +117,8 @@ def test_a_hung_database_at_start_is_said_and_stop_ends_the_wait(mongo_server, s
     import os
     import signal
     m = stores.object_map(retry_s=0.1)
-    m.map_store.client.close()
-    m.map_store = MapStore(mongo_server.uri, timeout_ms=200)
+    m.object_store.client.close()
+    m.object_store = ObjectStore(mongo_server.uri, timeout_ms=200)
     stop = threading.Event()
     os.killpg(mongo_server.proc.pid, signal.SIGSTOP)
     try:
@@ -135,7 +135,7 @@ def test_a_hung_database_at_start_is_said_and_stop_ends_the_wait(mongo_server, s
         os.killpg(mongo_server.proc.pid, signal.SIGCONT)
 
 
-class BlockingSave(MapStore):
+class BlockingSave(ObjectStore):
     """The real store, whose next save waits until the test lets it go on."""
 
     def __init__(self, uri):
@@ -154,7 +154,7 @@ class BlockingSave(MapStore):
 
 def test_a_delete_asked_during_a_save_runs_after_it_and_stays_deleted(stores):
     store = BlockingSave(stores.uri)
-    m = stores.object_map(map_store=store)
+    m = stores.object_map(object_store=store)
     stores.history.insert(cups_array(0))
     assert m.restore(threading.Event())
     m.update_once()
@@ -173,7 +173,7 @@ def test_a_delete_asked_during_a_save_runs_after_it_and_stays_deleted(stores):
     state, ids = stored_object_ids(stores.uri)
     assert victim not in ids and len(ids) == len(PLACES) - 1 == state['object_count']
     # The stored map is usable as it is (no "interrupted save" rebuild at the next start).
-    restored = FusedMap.from_documents(FusionConfig(min_times_seen=1), *MapStore(stores.uri).load())
+    restored = FusedMap.from_documents(FusionConfig(min_times_seen=1), *ObjectStore(stores.uri).load())
     assert victim not in [o.id for o in restored.objects()]
 
 

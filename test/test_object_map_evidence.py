@@ -22,9 +22,9 @@ from helpers import service_provider, wait_for
 from rendered_scene import (BOTTLE, CUP, CX, CY, FX, FY, H, OCCLUDER, VASE, W, box_on_table,
                             camera_pose, render)
 from test_object_mapping_node import static_transform
-from yolo_store.cloud import arrays_to_cloud
+from yolo_store.conversions.cloud import arrays_to_cloud
 from yolo_store.msg import BoundingBox, BoundingBoxes, StageTiming, pom_Array
-from yolo_store.map_client import ObjectMapClient
+from yolo_store.client import ObjectMapClient
 from yolo_store.srv import ClearMap, DeleteObject, GetObjects, QueryObjects, QueryObjectsRequest
 
 POSE = camera_pose()

@@ -15,13 +15,13 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from helpers import wait_for
 from tum_detections import tum_pom_arrays
-from yolo_store.fusion import FusionConfig, fuse_all
-from yolo_store.map_client import MapNotReady, ObjectMapClient
-from yolo_store.map_store import MapStore
+from yolo_store.mapping.fusion import FusionConfig, fuse_all
+from yolo_store.client import MapNotReady, ObjectMapClient
+from yolo_store.storage.object_store import ObjectStore
 from yolo_store.msg import StageTiming, pom_Array
 from yolo_store.srv import GetObjects, QueryObjects, QueryObjectsRequest
-from yolo_store.server import free_port
-from yolo_store.store import MessageStore
+from yolo_store.storage.local_server import free_port
+from yolo_store.storage.history import ArrayHistory
 
 SHAPE_OF_TYPE = {Marker.CUBE: 'cube', Marker.SPHERE: 'sphere', Marker.CYLINDER: 'cylinder'}
 COLOUR_OF_SHAPE = {'cube': (0.0, 0.8, 0.0), 'sphere': (0.9, 0.0, 0.0), 'cylinder': (0.0, 0.2, 1.0)}
@@ -64,7 +64,7 @@ def store_arrays(store, arrays):
 
 def full_refusion(uri, config=None):
     """The thesis's way: every stored message from the database, fused from scratch."""
-    store = MessageStore(uri)
+    store = ArrayHistory(uri)
     try:
         return fuse_all(list(store.iter_all(as_messages=True)), config)
     finally:
@@ -99,7 +99,7 @@ def map_ready(listener, n_objects):
 def test_map_of_real_boxes_and_the_same_markers_after_kill9_of_node_and_server(
         start_node, mongo_server, real_arrays):
     first, later = real_arrays[:200], real_arrays[200:]
-    store = MessageStore(mongo_server.uri)
+    store = ArrayHistory(mongo_server.uri)
 
     listener = MarkerListener('/t_map1/markers')
     timings = []
@@ -154,7 +154,7 @@ def test_map_of_real_boxes_and_the_same_markers_after_kill9_of_node_and_server(
     assert r.success and sorted(o.id for o in r.objects) == [o.id for o in objects]
 
     # The objects collection holds the same map, and the last fused message_id.
-    state, docs = MapStore(mongo_server.uri).load()
+    state, docs = ObjectStore(mongo_server.uri).load()
     assert state['last_message_id'] == ids[-1]
     assert sorted(d['object_id'] for d in docs) == [o.id for o in expected.objects()]
     assert sorted(d['object_id'] for d in docs if not d['confirmed']) == unconfirmed
@@ -191,7 +191,7 @@ def test_map_of_real_boxes_and_the_same_markers_after_kill9_of_node_and_server(
     assert sum(int(a) for a, _ in m) == len(later) and int(m[-1][1]) == len(later)
     refused = full_refusion(mongo_server.uri)
     assert_same_objects(get_objects('/t_map1/get_objects'), refused)
-    assert stored_flags(MapStore(mongo_server.uri).load()[1]) == stored_flags(refused.object_documents())
+    assert stored_flags(ObjectStore(mongo_server.uri).load()[1]) == stored_flags(refused.object_documents())
     last = wait_for(lambda: timings and timings[-1].message_id == new_ids[-1] and timings[-1], 10,
                     what='the timing of the update after the restart')
     assert last.header.stamp == max(a.header.stamp for a in later)
@@ -202,7 +202,7 @@ def test_map_of_real_boxes_and_the_same_markers_after_kill9_of_node_and_server(
 
 def test_bad_input_unusable_stored_map_and_a_late_database(start_node, mongo_server, real_arrays, tmp_path):
     arrays = real_arrays[:60]
-    store = MessageStore(mongo_server.uri)
+    store = ArrayHistory(mongo_server.uri)
     store_arrays(store, arrays)
     # A document that is not a pom_Array in the middle of the history.
     store.collection.insert_one({'message_id': 1000, 'msgs': 'garbage',
@@ -210,7 +210,7 @@ def test_bad_input_unusable_stored_map_and_a_late_database(start_node, mongo_ser
     top = store_arrays(store, arrays[:5])[-1]
     # A stored map whose state disagrees with its objects (a save cut short by a kill).
     fused = full_refusion(mongo_server.uri)
-    maps = MapStore(mongo_server.uri)
+    maps = ObjectStore(mongo_server.uri)
     maps.replace_all(fused.state_document(), fused.object_documents()[1:])
     mongo_server.kill()
 
@@ -227,19 +227,19 @@ def test_bad_input_unusable_stored_map_and_a_late_database(start_node, mongo_ser
     assert 'skipping unreadable document' in log
     assert node.running()
     assert_same_objects(get_objects('/t_map2/get_objects'), full_refusion(mongo_server.uri, FusionConfig()))
-    state, docs = MapStore(mongo_server.uri).load()
+    state, docs = ObjectStore(mongo_server.uri).load()
     assert state['last_message_id'] == top and len(docs) == state['object_count']
 
 
 def test_a_replaced_history_is_not_hidden_by_the_stored_map(start_node, mongo_server, real_arrays):
     """The history dropped and stored anew (ids start at 1 again): the map follows it."""
-    store = MessageStore(mongo_server.uri)
+    store = ArrayHistory(mongo_server.uri)
     store_arrays(store, real_arrays[:80])
     old = full_refusion(mongo_server.uri)
-    MapStore(mongo_server.uri).replace_all(old.state_document(), old.object_documents())
+    ObjectStore(mongo_server.uri).replace_all(old.state_document(), old.object_documents())
     store.collection.drop()
     store.counters.drop()
-    store = MessageStore(mongo_server.uri)
+    store = ArrayHistory(mongo_server.uri)
     top = store_arrays(store, real_arrays[200:230])[-1]
     params = dict(mongodb_uri=mongo_server.uri, poll_rate=5.0)
     remaps = {'/yolo_store/markers': '/t_map3/markers', '/yolo_store/pom_array': '/t_map3/pom_array'}
@@ -253,7 +253,7 @@ def test_a_replaced_history_is_not_hidden_by_the_stored_map(start_node, mongo_se
     old_ids = {m.id for m in listener.latest().markers if m.action == Marker.ADD}
     store.collection.drop()
     store.counters.drop()
-    store = MessageStore(mongo_server.uri)
+    store = ArrayHistory(mongo_server.uri)
     top = store_arrays(store, real_arrays[100:110])[-1]
     # The node may poll while the ten are being stored: it fuses them in one or more updates.
     wait_for(lambda: re.search(r'fused \d+ arrays through message_id %d ' % top, node.log()), 30,
@@ -290,10 +290,10 @@ def test_services_refuse_until_the_stored_map_is_loaded_then_answer_the_full_map
         start_node, rospy_node, mongo_server, real_arrays):
     """Started against a stored map while the database hangs: every answer is "map not
     loaded yet", never a wrong "0 objects"; once the server answers, the full map."""
-    store = MessageStore(mongo_server.uri)
+    store = ArrayHistory(mongo_server.uri)
     store_arrays(store, real_arrays[:80])
     fused = full_refusion(mongo_server.uri)
-    MapStore(mongo_server.uri).replace_all(fused.state_document(), fused.object_documents())
+    ObjectStore(mongo_server.uri).replace_all(fused.state_document(), fused.object_documents())
     label = fused.confirmed_objects()[0].label
     expected = [o.id for o in fused.confirmed_objects() if o.label == label]
     os.killpg(mongo_server.proc.pid, signal.SIGSTOP)
@@ -320,7 +320,7 @@ def test_services_refuse_until_the_stored_map_is_loaded_then_answer_the_full_map
 def test_deletes_during_a_stream_of_arrays_are_never_written_back(start_node, rospy_node, mongo_server, real_arrays):
     """Deleted objects stay deleted in the objects collection while the map saves
     the arrays of a stream (a save must not write back what a delete removed)."""
-    store = MessageStore(mongo_server.uri)
+    store = ArrayHistory(mongo_server.uri)
     node = start_node('object_map_node', name='t_map6',
                       params=dict(mongodb_uri=mongo_server.uri, poll_rate=100.0, evidence_enabled=False,
                                   min_times_seen=1),
@@ -353,9 +353,9 @@ def test_deletes_during_a_stream_of_arrays_are_never_written_back(start_node, ro
         streamer.join(10)
     assert len(deleted) >= 100, 'only %d deletes in 60 s' % len(deleted)
     top = store.max_index()
-    wait_for(lambda: MapStore(mongo_server.uri).load()[0]['last_message_id'] == top, 30, what='the last save')
+    wait_for(lambda: ObjectStore(mongo_server.uri).load()[0]['last_message_id'] == top, 30, what='the last save')
     time.sleep(0.5)
-    state, docs = MapStore(mongo_server.uri).load()
+    state, docs = ObjectStore(mongo_server.uri).load()
     back = sorted(set(deleted) & {d['object_id'] for d in docs})
     assert not back, '%d of %d deleted objects written back: %s' % (len(back), len(deleted), back[:10])
     assert state['object_count'] == len(docs) == len(client.get_objects(include_removed=False)) + \

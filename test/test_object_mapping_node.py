@@ -15,13 +15,14 @@ from std_msgs.msg import Header
 
 from helpers import shared_data, wait_for
 from test_lifting_real import OBJECTS, check_on_object, object_frame
-from yolo_store import lifting, pcd
-from yolo_store.cloud import arrays_to_cloud
-from yolo_store.image import rgb_to_image
+from yolo_store.mapping import lifting
+from yolo_store.conversions import pcd
+from yolo_store.conversions.cloud import arrays_to_cloud
+from yolo_store.conversions.image import rgb_to_image
 from yolo_store.msg import StageTiming, pom_Array
 from yolo_store.srv import GetMaxIndex
-from yolo_store.store import MessageStore
-from yolo_store.transforms import matrix_to_quaternion
+from yolo_store.storage.history import ArrayHistory
+from yolo_store.conversions.transforms import matrix_to_quaternion
 
 MILK = 'milk_cartoon_all_small_clorox.pcd'
 BLEACH_BOX = OBJECTS['bleach_bottle'][1]
@@ -409,7 +410,7 @@ def test_points_beyond_max_range_and_absurd_values_never_reach_the_database(star
             assert 'dropped bottle box (0.90): centre (' in node.log()
             skipped(xyz * np.float32(1e30), 605.0, 'cloud has no valid points within max_range 10.0 m')
             skipped(xyz * np.float32(20.0), 606.0, 'cloud has no valid points within max_range 10.0 m')
-        db = MessageStore(mongo_server.uri)
+        db = ArrayHistory(mongo_server.uri)
         stored = list(db.iter_all(as_messages=True))
         db.close()
         assert [a.header.stamp.to_sec() for a in stored] == [600.0, 601.0, 602.0, 603.0, 604.0]

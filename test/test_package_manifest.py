@@ -281,9 +281,9 @@ def test_every_key_was_checked_in_rosdistro():
 
 
 def test_pymongo_minimum_is_one_number_everywhere():
-    from yolo_store import store
+    from yolo_store.storage import history
     _, attrs, pip = parse_manifest(_read('package.xml'))
-    required = '%d.%d' % store.PYMONGO_REQUIRED
+    required = '%d.%d' % history.PYMONGO_REQUIRED
     assert attrs['python3-pymongo'].get('version_gte') == required
     assert pip['pymongo'].startswith('>=' + required + ',')
     assert requirements(_read('tools', 'requirements.txt'))['pymongo'].startswith('>=' + required + ',')
@@ -291,7 +291,7 @@ def test_pymongo_minimum_is_one_number_everywhere():
 
 def test_old_pymongo_stops_the_import_naming_the_version():
     code = ("import pymongo; pymongo.version_tuple = (3, 11, 0); pymongo.version = '3.11.0'\n"
-            "import yolo_store.store\n")
+            "import yolo_store.storage.history\n")
     r = subprocess.run([sys.executable, '-c', code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                        text=True, timeout=60)
     assert r.returncode != 0

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from helpers import shared_data
-from yolo_store import pcd
+from yolo_store.conversions import pcd
 
 
 def test_lzf_literals_and_back_references():

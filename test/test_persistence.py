@@ -4,10 +4,10 @@ import math
 import numpy as np
 import pytest
 
-from yolo_store.persistence import (
+from yolo_store.mapping.existence import (
     BEHIND, FREE, MATCHED, NEGATIVE, NO_DEPTH, NONE, OCCLUDED, OUTSIDE, POSITIVE, SURFACE,
     EvidenceError, EvidenceParams, ExponentialSurvival, FrameBuffer, Intrinsics,
-    PersistenceBelief, PersistenceError, PersistenceParams, PersistenceTracker, WeibullSurvival,
+    PersistenceBelief, ExistenceError, ExistenceParams, ExistenceTracker, WeibullSurvival,
     classify_visibility, estimate_intrinsics, prepare_frame, survival_from_dict)
 
 from rendered_scene import (
@@ -192,7 +192,7 @@ def test_filter_recursion_equals_batch_formula(survival):
 
 
 def test_filter_long_histories_do_not_underflow_and_serialize():
-    p = PersistenceParams(survival_mean_s=3600.0)
+    p = ExistenceParams(survival_mean_s=3600.0)
     b = p.new_belief(1000.0)
     for k in range(5000):  # 10 Hz for more than 8 minutes
         b.update(True, 1000.0 + 0.1 * k)
@@ -207,22 +207,22 @@ def test_filter_long_histories_do_not_underflow_and_serialize():
 
 
 def test_filter_bad_input_is_named():
-    with pytest.raises(PersistenceError, match='p_miss = 1.5'):
+    with pytest.raises(ExistenceError, match='p_miss = 1.5'):
         PersistenceBelief(0.0, p_miss=1.5)
-    with pytest.raises(PersistenceError, match='no information'):
+    with pytest.raises(ExistenceError, match='no information'):
         PersistenceBelief(0.0, p_miss=0.6, p_false=0.5)
     b = PersistenceBelief(0.0).update(True, 10.0)
-    with pytest.raises(PersistenceError, match='before the last observation'):
+    with pytest.raises(ExistenceError, match='before the last observation'):
         b.update(False, 9.0)
-    with pytest.raises(PersistenceError, match='not finite'):
+    with pytest.raises(ExistenceError, match='not finite'):
         b.update(False, math.nan)
-    with pytest.raises(PersistenceError, match='unknown survival prior kind'):
+    with pytest.raises(ExistenceError, match='unknown survival prior kind'):
         survival_from_dict({'kind': 'gamma'})
-    with pytest.raises(PersistenceError, match='unknown persistence parameter'):
-        PersistenceParams.from_dict({'p_mis': 0.1})
-    with pytest.raises(PersistenceError, match='removal_threshold'):
-        PersistenceParams.from_dict({'removal_threshold': 0})
-    with pytest.raises(PersistenceError, match='lacks'):
+    with pytest.raises(ExistenceError, match='unknown persistence parameter'):
+        ExistenceParams.from_dict({'p_mis': 0.1})
+    with pytest.raises(ExistenceError, match='removal_threshold'):
+        ExistenceParams.from_dict({'removal_threshold': 0})
+    with pytest.raises(ExistenceError, match='lacks'):
         PersistenceBelief.from_dict({'t0': 0})
 
 
@@ -240,7 +240,7 @@ def map_object(oid, box, t_ns):
 
 
 def run_sequence(objects, frames, tracker):
-    """Play frames through ``PersistenceTracker.step`` the way the map node does.
+    """Play frames through ``ExistenceTracker.step`` the way the map node does.
 
     objects: the live map (dicts with id, position, size); frames: lists of
     (scene boxes, ids matched by a detection, objects the fusion created from this
@@ -263,7 +263,7 @@ def run_sequence(objects, frames, tracker):
 
 
 def test_removed_object_leaves_within_n_frames_occluded_one_stays():
-    tracker = PersistenceTracker()
+    tracker = ExistenceTracker()
     objects = [map_object(i, box, T0_NS) for i, box in ((1, CUP), (2, BOTTLE), (3, VASE))]
     seen = [([CUP, BOTTLE, VASE], [1, 2, 3], [])] * 10
     # From frame 10 the cup is gone and a cereal box hides the vase (still there).
@@ -278,7 +278,7 @@ def test_removed_object_leaves_within_n_frames_occluded_one_stays():
 
 
 def test_moved_object_old_place_negative_new_place_positive():
-    tracker = PersistenceTracker()
+    tracker = ExistenceTracker()
     cup_b = box_on_table(1.6, 0.25, (0.08, 0.08, 0.12))
     objects = [map_object(i, box, T0_NS) for i, box in ((1, CUP), (2, BOTTLE))]
     before = [([CUP, BOTTLE], [1, 2], [])] * 8
@@ -294,7 +294,7 @@ def test_moved_object_old_place_negative_new_place_positive():
 
 
 def test_tracker_restores_beliefs_from_documents_and_creates_missing_ones():
-    tracker = PersistenceTracker()
+    tracker = ExistenceTracker()
     t_ns = T0_NS
     obj = map_object(7, CUP, t_ns)
     obj['last_seen_ns'] = t_ns + 60 * 10**9
@@ -308,14 +308,14 @@ def test_tracker_restores_beliefs_from_documents_and_creates_missing_ones():
     assert vis.reason == [FREE] and gone == {}
     doc = dict(obj, **tracker.document_fields(obj, frame.t))
     assert 0 < doc['belief'] < 1
-    again = PersistenceTracker()
+    again = ExistenceTracker()
     again.restore([doc])
     assert again.probability(doc, frame.t) == doc['belief']
     assert again.beliefs[7].to_dict() == tracker.beliefs[7].to_dict()
 
 
 def test_tracker_detections_without_a_cloud():
-    tracker = PersistenceTracker()
+    tracker = ExistenceTracker()
     tracker.detected([4], 10.0)                       # a new object: created at 10 s
     tracker.detected([4], 10.0)                       # a second box of the same array: once
     assert tracker.beliefs[4].n == 1 and tracker.beliefs[4].t0 == 10.0
@@ -382,9 +382,9 @@ def test_fr1_desk_book_is_not_seen_empty_with_the_pose_at_the_depth_stamp():
     # frames remove it.  At the depth stamp (tum.Frame.stamp, what the player sends) the
     # book is where the map has it.
     from helpers import shared_data
-    from yolo_store import tum
-    from yolo_store.cloud import depth_to_xyz
-    from yolo_store.transforms import pose_to_matrix
+    from yolo_store.conversions import tum
+    from yolo_store.conversions.cloud import depth_to_xyz
+    from yolo_store.conversions.transforms import pose_to_matrix
     data = shared_data('tum_fr1_desk')
     frames = tum.read_frames(data)[440:456]
     traj = tum.Trajectory.load(shared_data('tum_fr1_desk', 'groundtruth.txt'))

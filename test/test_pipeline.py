@@ -5,7 +5,7 @@ import pytest
 
 from helpers import shared_data, wait_for
 from pipeline_rig import Pipeline, SimTime, subscribe_timings
-from yolo_store.demo_report import floor_cloud
+from yolo_store.evaluation.demo_report import floor_cloud
 
 FRAMES = 30
 pytestmark = pytest.mark.e2e     # the whole pipeline (see "Test tiers" in conftest.py)

@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from yolo_store.query import (
+from yolo_store.mapping.query import (
     QueryError, by_label, find_by_id, label_key, nearest, nearest_to, run_query, within_radius)
 
 
@@ -135,7 +135,7 @@ def test_find_by_id():
 
 def test_queries_on_fused_objects():
     """The map node's in-memory objects (fusion.FusedObject) work as they are."""
-    from yolo_store.fusion import Box, FusedMap
+    from yolo_store.mapping.fusion import Box, FusedMap
     fused = FusedMap()
     fused.update_boxes(1, [Box((1.0, 0.5, 0.8), (0.08, 0.08, 0.1), 'cup', 0.9, 1),
                            Box((1.3, 0.5, 0.85), (0.07, 0.07, 0.25), 'bottle', 0.8, 1),
@@ -154,7 +154,7 @@ def test_queries_on_fused_objects():
 # ---------------------------------------------------------------------------
 
 def cli_fields(*argv):
-    from yolo_store.pom_query_cli import parser, request_fields
+    from yolo_store.cli.pom_query import parser, request_fields
     return request_fields(parser().parse_args(list(argv)))
 
 
@@ -171,7 +171,7 @@ def test_cli_arguments_become_requests():
 
 
 def test_cli_bad_arguments(capsys):
-    from yolo_store.pom_query_cli import run
+    from yolo_store.cli.pom_query import run
     for argv, message in [([], 'nothing to ask'), (['--to', 'bottle'], '--to needs --nearest'),
                           (['--nearest', 'cup'], 'needs --to LABEL'),
                           (['--radius', '1'], '--radius needs --near'),
@@ -184,7 +184,7 @@ def test_cli_bad_arguments(capsys):
 def test_cli_table_of_map_objects():
     import rospy
     from yolo_store.msg import MapObject
-    from yolo_store.pom_query_cli import format_table
+    from yolo_store.cli.pom_query import format_table
     o = MapObject(id=12, label='cup', shape='cylinder', weight=3.0, belief=0.875, times_seen=4)
     o.position.x, o.position.y, o.position.z = 1.0, 0.5, 0.8
     o.size.x, o.size.y, o.size.z = 0.08, 0.08, 0.1
@@ -199,7 +199,7 @@ def test_cli_table_of_map_objects():
 
 
 def test_cli_says_when_the_service_is_not_there(ros_master, capsys):
-    from yolo_store.pom_query_cli import run
+    from yolo_store.cli.pom_query import run
     assert run(['cup', '--timeout', '0.5', '--node', '/no_map_here']) == 3
     err = capsys.readouterr().err
     assert 'service /no_map_here/query_objects is not available' in err

@@ -7,7 +7,7 @@ import pytest
 
 from helpers import shared_data, wait_for
 from pipeline_rig import Pipeline, SimTime, subscribe_timings
-from yolo_store.server import LocalServer
+from yolo_store.storage.local_server import LocalServer
 
 pytestmark = pytest.mark.e2e     # the whole pipeline and rosbag (see "Test tiers" in conftest.py)
 

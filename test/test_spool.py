@@ -10,7 +10,7 @@ import sys
 import bson
 import pytest
 
-from yolo_store.spool import Spool
+from yolo_store.storage.spool import Spool
 
 
 def _doc(i):
@@ -96,7 +96,7 @@ def test_a_spool_is_held_by_one_holder_and_a_second_one_is_refused_naming_it(tmp
 def test_a_killed_holder_lets_go_of_the_spool(tmp_path):
     path = str(tmp_path / 'g.spool')
     holder = subprocess.Popen(
-        [sys.executable, '-c', 'import sys, time\nfrom yolo_store.spool import Spool\n'
+        [sys.executable, '-c', 'import sys, time\nfrom yolo_store.storage.spool import Spool\n'
          's = Spool(sys.argv[1], owner="node /holder")\ns.append({"message_id": 7})\n'
          'print("held", flush=True)\ntime.sleep(60)\n', path], stdout=subprocess.PIPE, text=True)
     try:

@@ -1,4 +1,4 @@
-"""MessageStore against a real MongoDB-protocol server: mongodb_store's document
+"""ArrayHistory against a real MongoDB-protocol server: mongodb_store's document
 layout, id assignment, the counter, bounded reads, and unreadable documents."""
 import datetime
 import importlib
@@ -11,12 +11,12 @@ import genpy
 import pymongo
 import pytest
 
-from yolo_store import store as store_lib
+from yolo_store.storage import history as store_lib
 from yolo_store.msg import pom_Array, pom_msg
-from yolo_store.fusion import FusedMap
-from yolo_store.map_store import MapStore
-from yolo_store.server import LocalServer
-from yolo_store.store import InvalidArrayError, MessageStore, StoreDocumentError, to_document, to_message
+from yolo_store.mapping.fusion import FusedMap
+from yolo_store.storage.object_store import ObjectStore
+from yolo_store.storage.local_server import LocalServer
+from yolo_store.storage.history import InvalidArrayError, ArrayHistory, StoreDocumentError, to_document, to_message
 
 pytestmark = pytest.mark.db     # LocalServer of its own, not the mongo_server fixture
 
@@ -30,8 +30,8 @@ def server(tmp_path_factory):
 
 @pytest.fixture
 def store(server):
-    """A MessageStore on a fresh collection of the module's server."""
-    s = MessageStore(server.uri, collection='t_%s' % uuid.uuid4().hex[:10])
+    """A ArrayHistory on a fresh collection of the module's server."""
+    s = ArrayHistory(server.uri, collection='t_%s' % uuid.uuid4().hex[:10])
     yield s
     s.close()
 
@@ -134,7 +134,7 @@ def test_an_existing_collection_without_counter_gets_one(server):
     raw = pymongo.MongoClient(server.uri)['message_store'][name]
     raw.insert_many([to_document(make_array(1, seed=i), message_id=i) for i in (3, 9, 4)])
     raw.insert_one({'other': 'message type', '_meta': {'stored_type': 'std_msgs/String'}})
-    s = MessageStore(server.uri, collection=name)
+    s = ArrayHistory(server.uri, collection=name)
     assert s.max_index() == 9
     assert s.insert(make_array(1, seed=1)) == 10
     s.close()
@@ -165,7 +165,7 @@ def test_unreadable_and_foreign_documents_are_skipped_with_a_warning(store, capl
     store.collection.insert_many([bad_msgs, no_field, out_of_range, foreign, no_meta])
     store.collection.insert_many([{'data': 'no id %d' % i} for i in range(3)])  # sparse unique index
     store.insert(make_array(1, seed=7), message_id=7)
-    with caplog.at_level(logging.WARNING, logger='yolo_store.store'):
+    with caplog.at_level(logging.WARNING, logger='yolo_store.storage.history'):
         got = [d['message_id'] for d in store.iter_all()]
     assert got == [1, 7]
     text = caplog.text
@@ -218,7 +218,7 @@ def test_empty_and_large_arrays_are_stored_and_oversized_ones_rejected(store):
 
 def test_concurrent_writers_get_unique_ids(server):
     name = 't_%s' % uuid.uuid4().hex[:10]
-    stores = [MessageStore(server.uri, collection=name) for _ in range(3)]
+    stores = [ArrayHistory(server.uri, collection=name) for _ in range(3)]
     results = [[] for _ in stores]
 
     def write(k):
@@ -253,8 +253,8 @@ def test_a_collection_with_duplicate_ids_is_used_with_a_warning(server, caplog):
     name = 't_%s' % uuid.uuid4().hex[:10]
     raw = pymongo.MongoClient(server.uri)['message_store'][name]
     raw.insert_many([to_document(make_array(1, seed=i), message_id=3) for i in (1, 2)])
-    s = MessageStore(server.uri, collection=name)
-    with caplog.at_level(logging.WARNING, logger='yolo_store.store'):
+    s = ArrayHistory(server.uri, collection=name)
+    with caplog.at_level(logging.WARNING, logger='yolo_store.storage.history'):
         assert s.max_index() == 3
     assert 'could not create index message_id_unique' in caplog.text
     assert s.insert(make_array(1, seed=4)) == 4
@@ -263,7 +263,7 @@ def test_a_collection_with_duplicate_ids_is_used_with_a_warning(server, caplog):
 
 
 def test_trash_entries_say_when_objects_left_and_replay_once_each(server):
-    maps = MapStore(server.uri, collection='o_%s' % uuid.uuid4().hex[:10])
+    maps = ObjectStore(server.uri, collection='o_%s' % uuid.uuid4().hex[:10])
     fused = FusedMap()
     fused.update_boxes(1, [])
     docs = [{'object_id': i, 'label': 'cup', 'position': {'x': i, 'y': 0, 'z': 0},
@@ -316,8 +316,8 @@ def test_ids_beyond_int32_left_by_an_older_version_are_not_counted(server, store
     store.collection.insert_many([to_document(make_array(1, seed=i), message_id=i) for i in (2 ** 31 - 1, 2 ** 31)])
     store.counters.update_one({'_id': store.counter_id}, {'$set': {'max_index': 2 ** 31}})
     name = store.collection.name
-    with caplog.at_level(logging.WARNING, logger='yolo_store.store'):
-        again = MessageStore(server.uri, collection=name)
+    with caplog.at_level(logging.WARNING, logger='yolo_store.storage.history'):
+        again = ArrayHistory(server.uri, collection=name)
         assert again.max_index() == 3
     assert 'message_id above 2147483646 (2147483647, 2147483648; written by an older version?)' in caplog.text
     assert 'counter message_store.%s.message_id was 2147483648, beyond the int32 range; set back to 3' % name \
@@ -327,7 +327,7 @@ def test_ids_beyond_int32_left_by_an_older_version_are_not_counted(server, store
     assert [d['message_id'] for d in again.iter_all()] == [3, 4]
     # Without a counter (a restored dump) the highest id in range is found.
     again.counters.delete_one({'_id': again.counter_id})
-    third = MessageStore(server.uri, collection=name)
+    third = ArrayHistory(server.uri, collection=name)
     assert third.max_index() == 4 and third.insert(make_array(1, seed=5)) == 5
     again.close()
     third.close()
@@ -364,7 +364,7 @@ def test_a_bounded_store_reports_a_hung_server_within_its_timeout(tmp_path):
     import signal
     import time
     server = LocalServer(data_dir=str(tmp_path / 'hung')).start()
-    bounded = MessageStore(server.uri, timeout_s=0.5, bounded=True)
+    bounded = ArrayHistory(server.uri, timeout_s=0.5, bounded=True)
     try:
         assert bounded.insert(make_array(1)) == 1
         os.killpg(server.proc.pid, signal.SIGSTOP)

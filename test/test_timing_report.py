@@ -7,8 +7,9 @@ import pytest
 from conftest import _node_executable
 
 from helpers import wait_for
-from yolo_store.timing_report import (CsvWriter, TimingError, TimingRow, format_summary, load_bag, load_csv,
-                                      plot, rows_of_message, run, summarize)
+from yolo_store.cli.timing_report import run
+from yolo_store.evaluation.timing import (CsvWriter, TimingError, TimingRow, format_summary, load_bag, load_csv,
+                                          plot, rows_of_message, summarize)
 
 
 def timing_msg(stamp, stages, ms, node='/object_mapping', message_id=1):

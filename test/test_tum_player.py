@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from helpers import shared_data, wait_for
-from yolo_store import tum
-from yolo_store.cloud import cloud_to_arrays
-from yolo_store.image import image_to_rgb
-from yolo_store.tum_player import progress_line, wait_time, wait_until
+from yolo_store.conversions import tum
+from yolo_store.conversions.cloud import cloud_to_arrays
+from yolo_store.conversions.image import image_to_rgb
+from yolo_store.nodes.tum_player import progress_line, wait_time, wait_until
 
 
 class Capture:
@@ -140,7 +140,7 @@ def test_tf_lookup_at_the_cloud_stamp(rospy_node, start_node):
     slerp-interpolated ground truth (real-time mode)."""
     rospy = rospy_node
     import tf2_ros
-    from yolo_store.transforms import pose_to_matrix, transform_to_matrix
+    from yolo_store.conversions.transforms import pose_to_matrix, transform_to_matrix
     ns = '/test_player_rt'
     data = shared_data('tum_fr1_desk')
     traj = tum.Trajectory.load(os.path.join(data, 'groundtruth.txt'))

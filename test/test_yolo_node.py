@@ -10,7 +10,7 @@ import pytest
 import rospy
 from sensor_msgs.msg import Image
 
-from yolo_store.image import rgb_to_image
+from yolo_store.conversions.image import rgb_to_image
 from yolo_store.msg import BoundingBoxes
 from yolo_store.srv import Detect
 

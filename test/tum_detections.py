@@ -11,12 +11,13 @@ from std_msgs.msg import Header
 
 import genpy
 from helpers import shared_data
-from yolo_store import lifting, tum
-from yolo_store.cloud import depth_to_xyz
-from yolo_store.detector import Detector
-from yolo_store.object_mapping_node import build_pom_array
-from yolo_store.transforms import pose_to_matrix
-from yolo_store.yolo_node import boxes_message
+from yolo_store.mapping import lifting
+from yolo_store.conversions import tum
+from yolo_store.conversions.cloud import depth_to_xyz
+from yolo_store.detection.detector import Detector
+from yolo_store.nodes.object_mapping import build_pom_array
+from yolo_store.conversions.transforms import pose_to_matrix
+from yolo_store.nodes.yolo import boxes_message
 
 
 NODE_THRESHOLD = 0.35   # the detector node's confidence_threshold

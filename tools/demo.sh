@@ -19,7 +19,7 @@ DATA="$(cd "$DATA" && pwd)"
 python3 - "$DATA" "$ROOT/config/player.yaml" <<'PY' || exit 2
 import os, sys
 import yaml
-from yolo_store import tum
+from yolo_store.conversions import tum
 folder, player_yaml = sys.argv[1:3]
 try:
     frames = tum.read_frames(folder)
@@ -65,7 +65,7 @@ fi
 echo "$DATA" > "$OUT/data.txt"
 mkdir -p "$ROS_HOME"
 
-ports=($(python3 -c 'from yolo_store.server import free_port; print(free_port(), free_port())'))
+ports=($(python3 -c 'from yolo_store.storage.local_server import free_port; print(free_port(), free_port())'))
 export ROS_MASTER_URI="http://localhost:${ports[0]}"
 MONGO_URI="mongodb://127.0.0.1:${ports[1]}/?directConnection=true"
 
@@ -96,7 +96,7 @@ stop_launch() {
 trap stop_launch EXIT
 
 rc=0
-python3 -m yolo_store.demo_node --data "$DATA" --out "$OUT" --state "$state" --mongodb-uri "$MONGO_URI" \
+python3 -m yolo_store.nodes.demo --data "$DATA" --out "$OUT" --state "$state" --mongodb-uri "$MONGO_URI" \
   --rviz "$rviz_mode" --xvfb-display "$xdisplay" --max-frames "${MAX_FRAMES:-0}" --package "$ROOT" || rc=$?
 stop_launch
 echo "[demo] finished in $(( $(date +%s) - start )) s (exit $rc); outputs in $OUT; logs in $OUT/launch.log and $ROS_HOME/log"

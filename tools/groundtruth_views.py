@@ -2,10 +2,10 @@
 """Draw ground-truth (or map) boxes into frames of a TUM RGB-D sequence, to check them by eye.
 
 Each row of the CSV (``label,x,y,z,lx,ly,lz`` in the world/map frame, as
-``yolo_store.evaluation.load_entries`` reads it) is an axis-aligned box; its 12
+``yolo_store.evaluation.map_quality.load_entries`` reads it) is an axis-aligned box; its 12
 edges are projected through the frame's ground-truth pose with the fr1 default
 intrinsics and drawn with the label, one PNG per frame (index into the
-sequence's associated frames, as ``yolo_store.tum.read_frames`` orders them).
+sequence's associated frames, as ``yolo_store.conversions.tum.read_frames`` orders them).
 There is no occlusion test: a box hidden behind something else is drawn too.
 
     source .build/setup.bash
@@ -21,8 +21,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'src'))
 from yolo_store import tum  # noqa: E402
-from yolo_store.evaluation import load_entries  # noqa: E402
-from yolo_store.transforms import pose_to_matrix  # noqa: E402
+from yolo_store.evaluation.map_quality import load_entries  # noqa: E402
+from yolo_store.conversions.transforms import pose_to_matrix  # noqa: E402
 
 # Corner i has bit 0/1/2 set for +x/+y/+z; an edge joins corners differing in one bit.
 _SIGNS = np.array([[(i >> k) & 1 for k in range(3)] for i in range(8)], float) - 0.5

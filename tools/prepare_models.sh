@@ -12,7 +12,7 @@ WEIGHTS_SHA256=dccea06f59b781ec1234ddf8d1e94b9519a97f4245748a7d4db75d5b7080a42c
 log() { printf '[models] %s\n' "$*"; }
 
 # The stamp covers the converter, so a changed converter re-converts.
-stamp="$WEIGHTS_SHA256 $(sha256sum "$ROOT/src/yolo_store/darknet.py" | cut -c1-16)"
+stamp="$WEIGHTS_SHA256 $(sha256sum "$ROOT/src/yolo_store/detection/darknet.py" | cut -c1-16)"
 if [ -f "$MODELS/yolov3-tiny.onnx" ] && [ -e "$MODELS/yolov3-tiny.weights" ] && [ "$(cat "$MODELS/.stamp" 2>/dev/null)" = "$stamp" ]; then
   exit 0
 fi
@@ -43,7 +43,7 @@ fi
 mkdir -p "$MODELS"
 cp "$SRC/yolov3-tiny.cfg" "$SRC/coco.names" "$MODELS/"
 log "converting yolov3-tiny to $MODELS/yolov3-tiny.onnx"
-PYTHONPATH="$ROOT/src${PYTHONPATH:+:$PYTHONPATH}" "$PY" -m yolo_store.darknet \
+PYTHONPATH="$ROOT/src${PYTHONPATH:+:$PYTHONPATH}" "$PY" -m yolo_store.detection.darknet \
   "$MODELS/yolov3-tiny.cfg" "$SRC/yolov3-tiny.weights" "$MODELS/yolov3-tiny.onnx" --names "$MODELS/coco.names" >/dev/null
 # Keep the weights beside the model so libdarknet (benchmarks, tests) and users of the cfg find them.
 ln -sfn "$SRC/yolov3-tiny.weights" "$MODELS/yolov3-tiny.weights"

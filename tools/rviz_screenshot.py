@@ -17,7 +17,7 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, 'test'))
 
-from yolo_store.server import LocalServer, free_port  # noqa: E402
+from yolo_store.storage.local_server import LocalServer, free_port  # noqa: E402
 
 
 def main():
@@ -40,13 +40,13 @@ def main():
 
         from helpers import shared_data
         from tum_detections import tum_pom_arrays
-        from yolo_store import tum
-        from yolo_store.cloud import arrays_to_cloud, depth_to_xyz
-        from yolo_store.detector import Detector, draw_detections
-        from yolo_store.image import rgb_to_image
-        from yolo_store.store import MessageStore
+        from yolo_store.conversions import tum
+        from yolo_store.conversions.cloud import arrays_to_cloud, depth_to_xyz
+        from yolo_store.detection.detector import Detector, draw_detections
+        from yolo_store.conversions.image import rgb_to_image
+        from yolo_store.storage.history import ArrayHistory
 
-        store = MessageStore(server.uri)
+        store = ArrayHistory(server.uri)
         for array in tum_pom_arrays(step=1):
             store.insert(array)
         rospy.init_node('rviz_screenshot', disable_signals=True)

@@ -1,0 +1,1 @@
+"""Command-line tools (pom_query, timing_report, evaluate_map)."""

@@ -1,0 +1,148 @@
+"""``pom_query``: ask the object map a question from the command line.
+
+    rosrun yolo_store pom_query cup                              # every cup
+    rosrun yolo_store pom_query --near 1.0 0.5 0.8 --radius 0.5  # within 0.5 m of a point
+    rosrun yolo_store pom_query --near 1.0 0.5 0.8 --k 3 [cup]   # the 3 nearest (cups)
+    rosrun yolo_store pom_query --nearest cup --to bottle        # the cup nearest to a bottle
+
+Calls the map's ``query_objects`` service (``--node``, default ``/object_map``) through
+``map_client.ObjectMapClient`` and prints a table; a map still loading is waited for
+up to ``--timeout``. Exit status 0 with results (or none found), 1 when the map
+refused the query, 2 for bad arguments, 3 when the service or the ROS master is not
+there or the map not loaded within the timeout.
+"""
+import argparse
+import datetime
+import math
+import sys
+
+DEFAULT_NODE = '/object_map'
+
+
+class UsageError(ValueError):
+    pass
+
+
+def parser():
+    p = argparse.ArgumentParser(
+        prog='pom_query', description='Query the persistent object map (the object_map node).',
+        epilog='examples:  pom_query cup  |  pom_query --near 1.0 0.5 0.8 --radius 0.5  |  '
+               'pom_query --nearest cup --to bottle --k 2')
+    p.add_argument('label', nargs='?', default='',
+                   help='objects with this label (exact or alias, e.g. "dining table" = diningtable); '
+                        'with --near it restricts the results to this label')
+    p.add_argument('--near', nargs=3, type=float, metavar=('X', 'Y', 'Z'),
+                   help='a point in the map frame [m]: with --radius the objects within it, '
+                        'otherwise the --k nearest')
+    p.add_argument('--radius', type=float, help='radius around --near [m]')
+    p.add_argument('--nearest', metavar='LABEL', help='objects with LABEL nearest to a --to object')
+    p.add_argument('--to', metavar='LABEL', help='reference label for --nearest')
+    p.add_argument('--k', type=int, default=None,
+                   help='how many results (default 1 for --nearest and --near without '
+                        '--radius, all otherwise)')
+    p.add_argument('--node', default=DEFAULT_NODE, help='the object_map node (default %(default)s)')
+    p.add_argument('--timeout', type=float, default=3.0,
+                   help='seconds to wait for the service and for the map to be loaded (default %(default)s)')
+    return p
+
+
+def request_fields(args):
+    """The QueryObjects request fields for parsed arguments; UsageError when inconsistent."""
+    k = args.k
+    if k is not None and k < 0:
+        raise UsageError('--k must be >= 0, got %d' % k)
+    if args.to and not args.nearest:
+        raise UsageError('--to needs --nearest LABEL (e.g. --nearest cup --to bottle)')
+    if args.radius is not None and args.near is None:
+        raise UsageError('--radius needs --near X Y Z')
+    if args.nearest:
+        if not args.to:
+            raise UsageError('--nearest %s needs --to LABEL (e.g. --to bottle)' % args.nearest)
+        if args.near is not None or args.label:
+            raise UsageError('--nearest ... --to ... takes no --near point and no label')
+        return dict(mode='relative', label=args.nearest, reference_label=args.to,
+                    point=(0.0, 0.0, 0.0), radius=0.0, k=1 if k is None else k)
+    if args.near is not None:
+        if args.radius is not None:
+            return dict(mode='radius', label=args.label, reference_label='', point=tuple(args.near),
+                        radius=args.radius, k=0 if k is None else k)
+        return dict(mode='nearest', label=args.label, reference_label='', point=tuple(args.near),
+                    radius=0.0, k=1 if k is None else k)
+    if args.label:
+        return dict(mode='label', label=args.label, reference_label='', point=(0.0, 0.0, 0.0),
+                    radius=0.0, k=0 if k is None else k)
+    raise UsageError('nothing to ask: give a LABEL, --near X Y Z [--radius R], '
+                     'or --nearest LABEL --to LABEL')
+
+
+def _stamp(t):
+    secs = t.secs + t.nsecs * 1e-9 if hasattr(t, 'secs') else float(t)
+    if secs <= 0:
+        return '-'
+    return datetime.datetime.fromtimestamp(secs, datetime.timezone.utc).strftime('%Y-%m-%d %H:%M:%S')
+
+
+def format_table(objects, distances=()):
+    """A text table of MapObject messages (one row each), with distances when given."""
+    head = ['id', 'label', 'x', 'y', 'z', 'size (m)', 'shape', 'weight', 'belief', 'seen',
+            'first seen (UTC)', 'last seen (UTC)']
+    with_dist = len(distances) == len(objects) and any(d > 0 for d in distances)
+    if with_dist:
+        head.append('dist (m)')
+    rows = []
+    for i, o in enumerate(objects):
+        row = [str(o.id), o.label + (' (removed)' if o.removed else ''),
+               '%.3f' % o.position.x, '%.3f' % o.position.y, '%.3f' % o.position.z,
+               '%.2fx%.2fx%.2f' % (o.size.x, o.size.y, o.size.z), o.shape, '%.1f' % o.weight,
+               '%.3f' % o.belief, str(o.times_seen), _stamp(o.first_seen), _stamp(o.last_seen)]
+        if with_dist:
+            row.append('%.3f' % distances[i])
+        rows.append(row)
+    widths = [max(len(r[c]) for r in [head] + rows) for c in range(len(head))]
+    right = {2, 3, 4, 7, 8, 9, 12}
+    def line(r):  # noqa: E306
+        return '  '.join(v.rjust(w) if c in right else v.ljust(w)
+                         for c, (v, w) in enumerate(zip(r, widths))).rstrip()
+    return '\n'.join([line(head), line(['-' * w for w in widths])] + [line(r) for r in rows])
+
+
+def run(argv=None):
+    """The command with these arguments; returns the exit status."""
+    args = parser().parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        fields = request_fields(args)
+    except UsageError as e:
+        print('pom_query: %s' % e, file=sys.stderr)
+        return 2
+    if fields['point'] and not all(math.isfinite(v) for v in fields['point']):
+        print('pom_query: --near must be three finite numbers, got %s' % (fields['point'],), file=sys.stderr)
+        return 2
+
+    import rosgraph
+    import rospy
+    from yolo_store.client import MapNotReady, ObjectMapClient
+
+    master = rosgraph.get_master_uri()
+    if not rosgraph.is_master_online(master):
+        print('pom_query: no ROS master at %s: start the map (roslaunch yolo_store yolo_store.launch) '
+              'or set ROS_MASTER_URI' % master, file=sys.stderr)
+        return 3
+    try:
+        reply = ObjectMapClient(args.node, args.timeout).query(**fields)
+    except MapNotReady as e:
+        print('pom_query: %s' % e, file=sys.stderr)
+        return 3
+    except (rospy.ServiceException, rospy.ROSException) as e:
+        print('pom_query: calling %s/query_objects failed: %s' % (args.node, e), file=sys.stderr)
+        return 3
+    if not reply.success:
+        print('pom_query: %s' % reply.message, file=sys.stderr)
+        return 1
+    if reply.objects:
+        print(format_table(reply.objects, reply.distances))
+    print(reply.message or '%d object(s)' % len(reply.objects))
+    return 0
+
+
+def main():
+    sys.exit(run())

@@ -1,0 +1,394 @@
+"""YOLO object detection on RGB images with onnxruntime (no rospy).
+
+``Detector(model).detect(rgb)`` -> [Detection(label, score, xmin, ymin, xmax, ymax,
+class_id)] in image pixels. Models:
+
+- darknet ``.cfg`` (+ ``weights=``) converted in memory by ``yolo_store.detection.darknet``, or
+  an ``.onnx`` written by it (raw head outputs, head parameters in the metadata);
+  decoded like darknet: sigmoid x/y/objectness/classes, exp w/h times anchors,
+  score = objectness x class probability (softmax classes for ``[region]`` heads);
+- ONNX models in the ultralytics export layouts, recognised from the output shape:
+  YOLOv8 style ``[1, 4 + C, N]`` (cx, cy, w, h, class scores) and YOLOv5 style
+  ``[1, N, 5 + C]`` (cx, cy, w, h, objectness, class scores), boxes in input pixels.
+
+Pre-processing is darknet's letterbox (aspect kept, grey border) with darknet's
+own bilinear sampling, so the results match darknet's; class-wise greedy NMS as
+darknet's ``do_nms_sort``, then a class-agnostic pass that keeps one label per box
+(darknet reports every class above the threshold for one box).
+"""
+import ast
+import json
+import os
+import threading
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+
+from yolo_store.detection import darknet
+from yolo_store.detection.labels import canonical_label, read_names
+from yolo_store.detection.models import DEFAULT_MODEL, DEFAULT_NAMES, models_dir, resolve_model_file
+
+MIN_IMAGE_SIZE = 2      # px: narrower or lower images are refused (a single row or column shows no object)
+
+class DetectorError(ValueError):
+    """A model, names file, parameter or image the detector cannot use; the text says why."""
+
+
+class Detection(NamedTuple):
+    label: str
+    score: float
+    xmin: float
+    ymin: float
+    xmax: float
+    ymax: float
+    class_id: int
+
+
+# --- pre-processing ----------------------------------------------------------------------------
+
+def letterbox_geometry(width, height, in_width, in_height):
+    """(new_w, new_h, dx, dy): the image scaled into the input keeping its aspect, centred."""
+    # at least 1 px each way: a very thin image (2 x 2000) would otherwise scale to nothing
+    if in_width / width < in_height / height:
+        new_w, new_h = in_width, max(1, (height * in_width) // width)
+    else:
+        new_w, new_h = max(1, (width * in_height) // height), in_height
+    return new_w, new_h, (in_width - new_w) // 2, (in_height - new_h) // 2
+
+
+def _darknet_resize_maps(width, height, new_w, new_h):
+    # darknet's resize_image samples source pixel c * (w - 1) / (new_w - 1) (corners aligned)
+    sx = np.arange(new_w, dtype=np.float32) * np.float32((width - 1) / max(new_w - 1, 1))
+    sy = np.arange(new_h, dtype=np.float32) * np.float32((height - 1) / max(new_h - 1, 1))
+    return np.broadcast_to(sx, (new_h, new_w)).copy(), np.broadcast_to(sy[:, None], (new_h, new_w)).copy()
+
+
+class Letterbox:
+    """Letterboxing of images of one size into a network input of another (cached maps)."""
+
+    def __init__(self, in_width, in_height, fill=0.5):
+        self.in_width, self.in_height, self.fill = in_width, in_height, np.float32(fill)
+        self._cache = {}
+
+    def geometry(self, width, height):
+        return letterbox_geometry(width, height, self.in_width, self.in_height)
+
+    def __call__(self, rgb):
+        """1x3xHxW float32 tensor in [0, 1] of an (h, w, 3) uint8 RGB image."""
+        h, w = rgb.shape[:2]
+        new_w, new_h, dx, dy = self.geometry(w, h)
+        maps = self._cache.get((w, h))
+        if maps is None:
+            maps = self._cache[(w, h)] = _darknet_resize_maps(w, h, new_w, new_h)
+        resized = cv2.remap(rgb.astype(np.float32), maps[0], maps[1], cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_REPLICATE)
+        tensor = np.full((1, 3, self.in_height, self.in_width), self.fill, np.float32)
+        tensor[0, :, dy:dy + new_h, dx:dx + new_w] = resized.transpose(2, 0, 1)
+        tensor[0, :, dy:dy + new_h, dx:dx + new_w] *= np.float32(1 / 255.0)
+        return tensor
+
+
+# --- decoding ----------------------------------------------------------------------------------
+
+def _sigmoid(x):
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+def decode_darknet_head(raw, head, in_width, in_height, threshold):
+    """Candidate boxes of one darknet head output (1, A*(5+C), gh, gw).
+
+    Returns (boxes Nx4 cx, cy, w, h in input pixels, scores NxC with values <= threshold zeroed).
+    """
+    anchors = np.asarray(head['anchors'], np.float32)
+    classes = head['classes']
+    _, ch, gh, gw = raw.shape
+    a = anchors.shape[0]
+    if ch != a * (5 + classes):
+        raise DetectorError('head %s has %d channels, expected %d anchors x (5 + %d)'
+                            % (head.get('output'), ch, a, classes))
+    raw = raw.reshape(a, 5 + classes, gh, gw)
+    objectness = _sigmoid(raw[:, 4])
+    ai, gy, gx = np.nonzero(objectness > threshold)
+    if ai.size == 0:
+        return np.zeros((0, 4), np.float32), np.zeros((0, classes), np.float32)
+    cell = raw[ai, :, gy, gx]                                   # N x (5 + C)
+    obj = objectness[ai, gy, gx]
+    if head['type'] == 'region':
+        # YOLOv2: anchors in grid cells, softmax over classes
+        logits = cell[:, 5:] - cell[:, 5:].max(axis=1, keepdims=True)
+        e = np.exp(logits)
+        probs = e / e.sum(axis=1, keepdims=True)
+        cx = (gx + _sigmoid(cell[:, 0])) / gw * in_width
+        cy = (gy + _sigmoid(cell[:, 1])) / gh * in_height
+        w = np.exp(cell[:, 2]) * anchors[ai, 0] / gw * in_width
+        h = np.exp(cell[:, 3]) * anchors[ai, 1] / gh * in_height
+    else:
+        s = head.get('scale_x_y', 1.0)
+        probs = _sigmoid(cell[:, 5:])
+        cx = (gx + _sigmoid(cell[:, 0]) * s - (s - 1) / 2) / gw * in_width
+        cy = (gy + _sigmoid(cell[:, 1]) * s - (s - 1) / 2) / gh * in_height
+        w = np.exp(cell[:, 2]) * anchors[ai, 0]
+        h = np.exp(cell[:, 3]) * anchors[ai, 1]
+    scores = probs * obj[:, None]
+    scores[scores <= threshold] = 0
+    return np.stack([cx, cy, w, h], axis=1).astype(np.float32), scores.astype(np.float32)
+
+
+def output_layout(shape, num_classes=None):
+    """'v8' for [1, 4+C, N], 'v5' for [1, N, 5+C] ultralytics outputs; DetectorError otherwise."""
+    if len(shape) != 3 or shape[0] != 1:
+        raise DetectorError('output shape %s is neither [1, 4+C, N] nor [1, N, 5+C]' % (list(shape),))
+    _, a, b = shape
+    if num_classes:
+        v8, v5 = a == 4 + num_classes, b == 5 + num_classes
+        if v8 and not v5:
+            return 'v8'
+        if v5 and not v8:
+            return 'v5'
+        if not (v8 or v5):
+            raise DetectorError('output shape %s fits neither [1, 4+%d, N] nor [1, N, 5+%d] for the %d class names'
+                                % (list(shape), num_classes, num_classes, num_classes))
+    return 'v8' if a < b else 'v5'
+
+
+def decode_ultralytics(out, layout):
+    """(boxes Nx4 cx, cy, w, h in input pixels, scores NxC) of an ultralytics output."""
+    if layout == 'v8':
+        rows = out[0].T
+        return rows[:, :4], rows[:, 4:]
+    rows = out[0]
+    return rows[:, :4], rows[:, 5:] * rows[:, 4:5]
+
+
+def nms(boxes, scores, classes, iou_threshold):
+    """Indices kept by class-wise greedy NMS (boxes Nx4 corners), best score first."""
+    order = np.argsort(-scores, kind='stable')
+    if order.size == 0 or iou_threshold >= 1:
+        return order
+    # Offsetting each class far apart makes one greedy pass class-wise.
+    offset = (classes.astype(np.float64) * (np.abs(boxes).max() + 1.0))[:, None]
+    b = boxes.astype(np.float64) + offset
+    area = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    keep = []
+    while order.size:
+        i = order[0]
+        keep.append(i)
+        rest = order[1:]
+        iw = np.clip(np.minimum(b[i, 2], b[rest, 2]) - np.maximum(b[i, 0], b[rest, 0]), 0, None)
+        ih = np.clip(np.minimum(b[i, 3], b[rest, 3]) - np.maximum(b[i, 1], b[rest, 1]), 0, None)
+        inter = iw * ih
+        union = area[i] + area[rest] - inter
+        iou = np.where(union > 0, inter / np.where(union > 0, union, 1), 0)
+        order = rest[iou <= iou_threshold]
+    return np.asarray(keep, dtype=np.int64)
+
+
+# --- detector ----------------------------------------------------------------------------------
+
+def class_colour(class_id):
+    """An RGB colour per class id, the same on every run (golden-angle hues, full value)."""
+    hue = int(class_id * 137.508) % 180           # OpenCV hue range 0..179
+    hsv = np.uint8([[[hue, 200, 255]]])
+    return tuple(int(c) for c in cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0, 0])
+
+
+def draw_detections(rgb, detections, thickness=2):
+    """A copy of the (H, W, 3) uint8 RGB image with each detection's box and "label 0.87"."""
+    out = np.ascontiguousarray(rgb, dtype=np.uint8).copy()
+    h, w = out.shape[:2]
+    for d in detections:
+        colour = class_colour(d.class_id)
+        x0, y0 = int(round(max(d.xmin, 0))), int(round(max(d.ymin, 0)))
+        x1, y1 = int(round(min(d.xmax, w - 1))), int(round(min(d.ymax, h - 1)))
+        cv2.rectangle(out, (x0, y0), (x1, y1), colour, thickness)
+        text = '%s %.2f' % (d.label, d.score)
+        (tw, th), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.45, 1)
+        ty = y0 - 2 if y0 - th - base - 2 >= 0 else y0 + th + 2     # above the box, or inside at the top
+        cv2.rectangle(out, (x0, ty - th - 2), (x0 + tw + 2, ty + base - 1), colour, -1)
+        cv2.putText(out, text, (x0 + 1, ty - 1), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    return out
+
+
+class Detector:
+    """YOLO detector on RGB uint8 images.
+
+    model: ``.onnx`` file, or a darknet ``.cfg`` with ``weights``; a relative name is also
+    looked up in $YOLO_STORE_MODELS (default ``yolov3-tiny.onnx``, installed by setup).
+    names: class names file (one per line); default: names stored in the model, else
+    ``coco.names`` beside the model. input_size: (width, height), multiples of the model
+    stride (32). classes / exclude_classes: allow / deny lists of class names.
+    cross_class_nms_iou: boxes of different classes overlapping by more than this IoU
+    are one box with two labels; only the best scored stays (1: keep all, as darknet).
+    """
+
+    def __init__(self, model=DEFAULT_MODEL, weights=None, names=None, input_size=(416, 320),
+                 conf_threshold=0.35, nms_iou=0.45, cross_class_nms_iou=0.7, threads=2, classes=None,
+                 exclude_classes=None):
+        import onnx
+        import onnxruntime as ort
+
+        self.model_path = resolve_model_file(model)
+        if not self.model_path or not os.path.isfile(self.model_path):
+            raise DetectorError('model file %r not found (also looked in %s; make setup installs '
+                                'the default model there)' % (model, models_dir()))
+        try:
+            if self.model_path.endswith('.cfg'):
+                if not weights:
+                    raise DetectorError('darknet cfg %s needs a weights file' % self.model_path)
+                proto = darknet.convert(self.model_path, resolve_model_file(weights))
+            else:
+                proto = onnx.load(self.model_path)
+        except darknet.DarknetError as e:
+            raise DetectorError(str(e))
+        except Exception as e:  # onnx raises DecodeError and others for non-model files
+            raise DetectorError('cannot read model %s: %s' % (self.model_path, e))
+        meta = {p.key: p.value for p in proto.metadata_props}
+        self.heads = json.loads(meta[darknet.HEADS_KEY]) if darknet.HEADS_KEY in meta else None
+        self.kind = 'darknet' if self.heads else 'ultralytics'
+
+        try:
+            self.in_width, self.in_height = (int(v) for v in input_size)
+        except (TypeError, ValueError):
+            raise DetectorError('input_size must be (width, height), got %r' % (input_size,))
+        inp = proto.graph.input[0]
+        dims = inp.type.tensor_type.shape.dim
+        if len(dims) != 4:
+            raise DetectorError('model input %s must be 1x3xHxW' % inp.name)
+        fixed = [d.dim_value if d.HasField('dim_value') else None for d in dims]
+        if fixed[2] and fixed[3] and (fixed[3], fixed[2]) != (self.in_width, self.in_height):
+            # a model exported with a fixed input size can only run at that size
+            self.in_width, self.in_height = fixed[3], fixed[2]
+            self.input_size_note = 'model has a fixed input size %dx%d' % (fixed[3], fixed[2])
+        else:
+            self.input_size_note = ''
+        stride = max((h['stride'] for h in self.heads), default=32) if self.heads else 32
+        if self.in_width % stride or self.in_height % stride or self.in_width <= 0 or self.in_height <= 0:
+            raise DetectorError('input size %dx%d must be positive multiples of %d'
+                                % (self.in_width, self.in_height, stride))
+        for i, d in enumerate(dims):  # static shapes let onnxruntime plan memory once
+            d.dim_value = (1, 3, self.in_height, self.in_width)[i]
+
+        self.names = self._load_names(names, meta, proto)
+        self.num_classes = self.heads[0]['classes'] if self.heads else None
+        if self.num_classes is not None and len(self.names) != self.num_classes:
+            raise DetectorError('%d class names for a model with %d classes'
+                                % (len(self.names), self.num_classes))
+        self.conf_threshold = float(conf_threshold)
+        self.nms_iou = float(nms_iou)
+        self.cross_class_nms_iou = float(cross_class_nms_iou)
+        if not 0 <= self.conf_threshold < 1 or not 0 < self.nms_iou <= 1 or not 0 < self.cross_class_nms_iou <= 1:
+            raise DetectorError('conf_threshold must be in [0, 1), nms_iou and cross_class_nms_iou in (0, 1], '
+                                'got %r, %r, %r' % (conf_threshold, nms_iou, cross_class_nms_iou))
+        self.class_mask = self._class_mask(classes, exclude_classes)
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = max(1, int(threads))
+        opts.inter_op_num_threads = 1
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        # Idle worker threads sleep instead of spinning: on a CPU shared with the other
+        # nodes spinning threads slow everyone down (and this detector too).
+        opts.add_session_config_entry('session.intra_op.allow_spinning', '0')
+        try:
+            self.session = ort.InferenceSession(proto.SerializeToString(), opts,
+                                                providers=['CPUExecutionProvider'])
+        except Exception as e:
+            raise DetectorError('onnxruntime cannot load %s: %s' % (self.model_path, e))
+        self.input_name = self.session.get_inputs()[0].name
+        self.output_names = [o.name for o in self.session.get_outputs()]
+        if self.heads:
+            by_name = {h['output']: h for h in self.heads}
+            self.heads = [by_name[n] for n in self.output_names]
+        elif len(self.output_names) != 1:
+            raise DetectorError('model %s has %d outputs and no darknet head metadata; expected one '
+                                'ultralytics output [1, 4+C, N] or [1, N, 5+C]'
+                                % (self.model_path, len(self.output_names)))
+        self.letterbox = Letterbox(self.in_width, self.in_height)
+        self._lock = threading.Lock()
+
+    def _load_names(self, names, meta, proto):
+        if names:
+            path = resolve_model_file(names)
+            try:
+                return [canonical_label(n) for n in read_names(path)]
+            except OSError as e:
+                raise DetectorError('cannot read class names %s: %s' % (path, e))
+        if darknet.NAMES_KEY in meta:
+            value = meta[darknet.NAMES_KEY]
+            try:
+                parsed = json.loads(value)
+            except ValueError:
+                parsed = ast.literal_eval(value)  # ultralytics: "{0: 'person', 1: 'bicycle', ...}"
+            if isinstance(parsed, dict):
+                parsed = [parsed[k] for k in sorted(parsed, key=int)]
+            return [canonical_label(n) for n in parsed]
+        beside = os.path.join(os.path.dirname(self.model_path), DEFAULT_NAMES)
+        if os.path.isfile(beside):
+            return [canonical_label(n) for n in read_names(beside)]
+        raise DetectorError('no class names for %s: give a names file' % self.model_path)
+
+    def _class_mask(self, allow, deny):
+        index = {n: i for i, n in enumerate(self.names)}
+
+        def ids(names, what):
+            out = []
+            for n in names or []:
+                c = canonical_label(n)
+                if c not in index:
+                    raise DetectorError('unknown class %r in %s (the model knows: %s)'
+                                        % (n, what, ', '.join(self.names)))
+                out.append(index[c])
+            return out
+
+        mask = np.ones(len(self.names), bool)
+        if allow:
+            mask[:] = False
+            mask[ids(allow, 'classes')] = True
+        mask[ids(deny, 'exclude_classes')] = False
+        return mask
+
+    def detect(self, rgb):
+        """Detections in an (H, W, 3) uint8 RGB image, best score first."""
+        rgb = np.asarray(rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise DetectorError('expected an (H, W, 3) uint8 RGB image, got %s %s' % (rgb.shape, rgb.dtype))
+        height, width = rgb.shape[:2]
+        if width < MIN_IMAGE_SIZE or height < MIN_IMAGE_SIZE:
+            raise DetectorError('image is %dx%d px (width x height), too small: width and height must be at '
+                                'least %d px' % (width, height, MIN_IMAGE_SIZE))
+        tensor = self.letterbox(rgb)
+        with self._lock:
+            outputs = self.session.run(self.output_names, {self.input_name: tensor})
+        if self.heads:
+            parts = [decode_darknet_head(o, h, self.in_width, self.in_height, self.conf_threshold)
+                     for o, h in zip(outputs, self.heads)]
+            boxes = np.concatenate([p[0] for p in parts])
+            scores = np.concatenate([p[1] for p in parts])
+        else:
+            out = outputs[0]
+            boxes, scores = decode_ultralytics(out, output_layout(out.shape, len(self.names)))
+            if scores.shape[1] != len(self.names):
+                raise DetectorError('model outputs %d class scores for %d names' % (scores.shape[1], len(self.names)))
+        return self._finish(boxes, scores, width, height)
+
+    def _finish(self, boxes, scores, width, height):
+        scores = scores * self.class_mask[None, :]
+        bi, ci = np.nonzero(scores > self.conf_threshold)
+        if bi.size == 0:
+            return []
+        s = scores[bi, ci]
+        cx, cy, w, h = boxes[bi].astype(np.float64).T
+        new_w, new_h, dx, dy = self.letterbox.geometry(width, height)
+        sx, sy = width / new_w, height / new_h
+        corners = np.stack([(cx - w / 2 - dx) * sx, (cy - h / 2 - dy) * sy,
+                            (cx + w / 2 - dx) * sx, (cy + h / 2 - dy) * sy], axis=1)
+        keep = nms(corners, s, ci, self.nms_iou)
+        if self.cross_class_nms_iou < 1:
+            # YOLOv3's class scores are independent, so one box can carry two labels
+            # (a monitor also as "laptop"); of boxes this alike only the best label stays.
+            keep = keep[nms(corners[keep], s[keep], np.zeros(keep.size, np.int64), self.cross_class_nms_iou)]
+        corners = corners[keep]
+        corners[:, [0, 2]] = np.clip(corners[:, [0, 2]], 0, width - 1)
+        corners[:, [1, 3]] = np.clip(corners[:, [1, 3]], 0, height - 1)
+        return [Detection(self.names[c], float(p), float(x0), float(y0), float(x1), float(y1), int(c))
+                for c, p, (x0, y0, x1, y1) in zip(ci[keep], s[keep], corners)]

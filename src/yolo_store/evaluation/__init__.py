@@ -1,0 +1,1 @@
+"""Scoring and reports: map quality against ground truth, lifting spread, timing, the demo report."""

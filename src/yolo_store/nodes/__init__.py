@@ -1,0 +1,1 @@
+"""The ROS nodes: thin adapters (parameters, topics, services) over the ROS-free parts."""

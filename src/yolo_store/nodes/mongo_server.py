@@ -1,0 +1,160 @@
+"""Node ``mongo_server``: runs the local MongoDB-protocol server for one environment.
+
+Started by ``launch/database.launch`` when ``start_server:=true`` (with ``respawn``).  It
+serves the data directory ``$ROS_HOME/yolo_store/<environment>`` (one per environment, so
+objects of one room never appear in another) on the host and port of ``~mongodb_uri``,
+restarts the server if it dies, and stops it with SIGTERM (clean checkpoint) on shutdown.
+The server dies with this node (SIGKILL when the node is killed); a server of the same
+data directory left running without a supervisor is stopped and replaced by a supervised
+one.  With a user in ``~mongodb_uri`` (password from ``~mongodb_password_env`` or
+``~mongodb_password_file``) the server requires authentication; without one it only
+listens on a loopback address.
+"""
+import os
+import time
+
+import pymongo.errors
+import rospy
+
+from yolo_store.nodes.database import default_data_dir
+from yolo_store.storage.mongo_uri import mask_uri, resolve, ros_params
+from yolo_store.storage.local_server import (AuthenticationFailed, LocalServer, bind_host, is_supervisor, server_processes,
+                               terminate, wait_ready)
+
+RETRY_MAX_S = 30.0
+MISSES_BEFORE_TAKEOVER = 3
+
+
+class MongoServerNode:
+    def __init__(self):
+        uri, password_env, password_file = ros_params(rospy.get_param)
+        self.environment = rospy.get_param('~environment', 'default')
+        data_dir = rospy.get_param('~data_dir', '') or default_data_dir(self.environment)
+        engine = rospy.get_param('~engine', 'auto')
+        self.check_period_s = float(rospy.get_param('~check_period_s', 1.0))
+        creds = resolve(uri, password_env, password_file)   # CredentialsError is a ValueError
+        for warning in creds.warnings:
+            rospy.logwarn('mongo_server: %s', warning)
+        host, port = creds.hosts[0]
+        try:
+            host = bind_host(host, creds.auth)
+        except ValueError as e:
+            raise ValueError('mongodb_uri %s: %s' % (creds.masked_uri, e))
+        self.server = LocalServer(data_dir=data_dir, host=host, port=port, engine=engine,
+                                  user=creds.user, password=creds.password)
+        self.stopping = False
+        self.foreign = False
+        self.started_once = False
+        self.retry_s = self.check_period_s
+        self.next_try = 0.0
+        self.misses = 0
+        self._try_start()
+
+    # -- starting ---------------------------------------------------------------------
+    def _answers(self):
+        try:
+            wait_ready(self.server.uri, timeout=0.5)   # ping needs no authentication
+            return True
+        except (TimeoutError, AuthenticationFailed):
+            return False
+
+    def _take_over_leftovers(self):
+        """Stop servers of this data directory that no mongo_server supervises; the pids of
+        those that another mongo_server supervises."""
+        others = []
+        for pid, ppid in server_processes(self.server.data_dir):
+            if self.server.proc is not None and pid == self.server.proc.pid:
+                continue
+            if ppid != os.getpid() and is_supervisor(ppid):
+                others.append((pid, ppid))
+                continue
+            rospy.logwarn('mongo_server: a server of %s (pid %d) runs without a supervisor (left over from a '
+                          'killed launch); stopping it and starting a supervised one', self.server.data_dir, pid)
+            if not terminate(pid):
+                raise RuntimeError('the leftover server pid %d of %s does not stop' % (pid, self.server.data_dir))
+        return others
+
+    def _start(self):
+        others = self._take_over_leftovers()
+        if self._answers():
+            self.foreign = True
+            self.misses = 0
+            if others:
+                rospy.logwarn('mongo_server: the server at %s (pid %d) is supervised by another mongo_server '
+                              '(pid %d); using it, and starting one when it stops answering',
+                              self.server.uri, others[0][0], others[0][1])
+            else:
+                rospy.logwarn('mongo_server: a server that is not a server of %s already answers at %s; using it '
+                              'without supervising it, and starting one when it stops answering',
+                              self.server.data_dir, self.server.uri)
+            return
+        if others:
+            raise RuntimeError('the data directory %s is already served by pid %d under the mongo_server with '
+                               'pid %d (one server per data directory)' % ((self.server.data_dir,) + others[0]))
+        again = self.started_once
+        if not again:
+            rospy.loginfo('mongo_server: starting the server for environment "%s" (data %s) on %s:%d%s',
+                          self.environment, self.server.data_dir, self.server.host, self.server.port,
+                          ' with authentication (user "%s")' % self.server.user if self.server.auth else '')
+        self.server.start(timeout=60.0)
+        self.started_once = True
+        rospy.loginfo('mongo_server: ready %sat %s (pid %d, log %s)', 'again ' if again else '',
+                      self.server.masked_uri, self.server.proc.pid, self.server.log_path)
+
+    def _try_start(self):
+        """Start (or adopt) the server; on failure log it and retry later with back-off."""
+        try:
+            self._start()
+            self.retry_s = self.check_period_s
+            self.next_try = 0.0
+            return True
+        except (RuntimeError, OSError, pymongo.errors.PyMongoError) as e:
+            rospy.logerr('mongo_server: %s failed: %s; retrying in %.0f s',
+                         'restart' if self.started_once else 'start', mask_uri(e), self.retry_s)
+            self.next_try = time.monotonic() + self.retry_s
+            self.retry_s = min(self.retry_s * 2, RETRY_MAX_S)
+            return False
+
+    # -- supervising ------------------------------------------------------------------
+    def spin(self):
+        # Wall-clock checks: under /use_sim_time the clock may stand still.
+        while not rospy.is_shutdown():
+            if self.stopping:
+                break
+            if self.foreign:
+                if self._answers():
+                    self.misses = 0
+                else:
+                    self.misses += 1
+                    if self.misses >= MISSES_BEFORE_TAKEOVER:
+                        rospy.logwarn('mongo_server: the server at %s (not started by this node) stopped '
+                                      'answering; starting one for environment "%s"', self.server.uri,
+                                      self.environment)
+                        self.foreign = False
+                        self._try_start()
+            elif not self.server.running() and time.monotonic() >= self.next_try:
+                if self.server.proc is not None and self.next_try == 0.0:
+                    rospy.logerr('mongo_server: the server exited with code %s (see %s); restarting it',
+                                 self.server.proc.returncode, self.server.log_path)
+                self._try_start()
+            time.sleep(self.check_period_s)
+
+    def stop(self):
+        self.stopping = True
+        if self.server.running():
+            rospy.loginfo('mongo_server: stopping the server (SIGTERM)')
+            self.server.stop()
+
+
+def main():
+    rospy.init_node('mongo_server')
+    try:
+        node = MongoServerNode()
+    except ValueError as e:
+        # A configuration error: respawning would only repeat it, so the node stays up
+        # (serving nothing) with the error in its log until the launch is fixed.
+        rospy.logfatal('mongo_server: %s; not serving (fix the parameters and restart)', mask_uri(e))
+        rospy.spin()
+        return
+    rospy.on_shutdown(node.stop)
+    node.spin()

@@ -1,0 +1,268 @@
+"""Node ``object_map``: the fused object map, its RViz markers and its services.
+
+A thin adapter over ``yolo_store.mapping.object_map.ObjectMap`` (which holds the whole
+policy: restore, rebuild, fusion, evidence, saves, deletes): this node reads the
+parameters, keeps a compact frame of every cloud for the evidence (pose by tf2 at
+the cloud's stamp), runs the map's update loop (polling the database at
+``poll_rate``, woken at once by ``/yolo_store/pom_array`` and by service commands),
+publishes the markers latched on ``/yolo_store/markers`` (re-published at
+``publish_rate``) and one StageTiming per update, and serves ``~get_objects``,
+``~query_objects``, ``~delete_object`` and ``~clear_map``.
+
+The services answer only once the stored map is loaded (or the history fused up to
+where it ended at start-up); before that they fail with "map not loaded yet (...)".
+Deletes and clears are run by the update thread between two updates.
+"""
+import threading
+import time
+
+import rospy
+import tf2_ros
+from geometry_msgs.msg import Point, Vector3
+from sensor_msgs.msg import PointCloud2
+from visualization_msgs.msg import MarkerArray
+
+from yolo_store.conversions.cloud import CloudError, cloud_to_arrays
+from yolo_store.detection.labels import canonical_label, read_names
+from yolo_store.detection.models import resolve_model_file
+from yolo_store.mapping.fusion import FusionConfig, FusionConfigError
+from yolo_store.storage.object_store import ObjectStore
+from yolo_store.mapping.markers import MarkerBuilder
+from yolo_store.storage.mongo_uri import mask_uri, ros_client_uri
+from yolo_store.msg import MapObject, StageTiming, pom_Array
+from yolo_store.mapping.object_map import DB_ERRORS, ObjectMap, short_error
+from yolo_store.mapping.existence import (EvidenceError, EvidenceParams, FrameBuffer, ExistenceError,
+                                    ExistenceParams, ExistenceTracker, prepare_frame)
+from yolo_store.mapping.query import QueryError
+from yolo_store.srv import (ClearMap, ClearMapResponse, DeleteObject, DeleteObjectResponse, GetObjects,
+                            GetObjectsResponse, QueryObjects, QueryObjectsResponse)
+from yolo_store.storage.history import ArrayHistory
+from yolo_store.conversions.transforms import transform_to_matrix
+
+FUSION_PARAMS = ('confidence_threshold', 'excluded_classes', 'sphere_classes', 'cylinder_classes',
+                 'shape_scale', 'weight_increment', 'association', 'match_radius_factor', 'min_overlap',
+                 'min_times_seen', 'merge_across_classes', 'confusable_classes', 'cross_class_min_iou',
+                 'label_twin_min_overlap', 'class_radius_factor', 'min_detection_rate')
+COMMAND_TIMEOUT_S = 30.0   # a delete or clear waits this long for the update thread
+
+
+def ns_to_time(ns):
+    return rospy.Time(int(ns // 1000000000), int(ns % 1000000000))
+
+
+def to_map_object(obj, shape, belief=1.0, removed=False):
+    return MapObject(id=obj.id, label=obj.label, label_share=obj.label_share,
+                     position=Point(*obj.position), size=Vector3(*obj.size), shape=shape,
+                     weight=obj.weight, belief=belief, times_seen=obj.times_seen,
+                     first_seen=ns_to_time(obj.first_seen_ns), last_seen=ns_to_time(obj.last_seen_ns),
+                     removed=removed)
+
+
+class _RosLog:
+    """The map's log on rosout; with ``once`` (the store's warnings about unreadable
+    documents) every text once, as a warning."""
+
+    def __init__(self, once=False):
+        self._once = once
+        self._seen = set()
+
+    def _emit(self, log, fmt, args):
+        text = fmt % args if args else fmt
+        if self._once:
+            if text in self._seen:
+                return
+            self._seen.add(text)
+            log = rospy.logwarn
+        log('object_map: %s', text)
+
+    def info(self, fmt, *args):
+        self._emit(rospy.loginfo, fmt, args)
+
+    def warning(self, fmt, *args):
+        self._emit(rospy.logwarn, fmt, args)
+
+    def error(self, fmt, *args):
+        self._emit(rospy.logerr, fmt, args)
+
+    debug = info
+
+
+class ObjectMapNode:
+    def __init__(self):
+        p = lambda name, default: rospy.get_param('~' + name, default)  # noqa: E731
+        client_uri = ros_client_uri(rospy.get_param, rospy.logerr, rospy.logwarn)   # ~mongodb_uri with the password from ~mongodb_password_env/_file
+        self.uri = mask_uri(client_uri)  # what the log shows: the password masked
+        database = p('database', 'message_store')
+        collection = p('collection', 'message_store')
+        objects_collection = p('objects_collection', 'objects')
+        self.map_frame = p('map_frame', 'map')
+        self.poll_rate = float(p('poll_rate', 2.0))
+        self.publish_rate = float(p('publish_rate', 1.0))
+        self.retry_s = float(p('db_retry_s', 2.0))
+        fusion_params = {k: rospy.get_param('~' + k) for k in FUSION_PARAMS if rospy.has_param('~' + k)}
+        try:
+            config = FusionConfig.from_dict(fusion_params)
+        except (FusionConfigError, TypeError) as e:
+            rospy.logerr('object_map: bad fusion parameters (%s); using the defaults', e)
+            config = FusionConfig()
+        if self.poll_rate <= 0 or self.publish_rate <= 0:
+            rospy.logwarn('object_map: poll_rate and publish_rate must be > 0; using 2 and 1 Hz')
+            self.poll_rate, self.publish_rate = 2.0, 1.0
+        try:
+            tracker = ExistenceTracker(ExistenceParams.from_dict(p('persistence', {})),
+                                         EvidenceParams.from_dict(p('evidence', {})))
+        except (EvidenceError, ExistenceError, TypeError) as e:
+            rospy.logerr('object_map: bad evidence/persistence parameters (%s); using the defaults', e)
+            tracker = ExistenceTracker()
+
+        self.map = ObjectMap(
+            config, ArrayHistory(client_uri, database, collection, logger=_RosLog(once=True)),
+            ObjectStore(client_uri, database, objects_collection), tracker=tracker,
+            frames=FrameBuffer(int(p('frame_buffer', 60)), float(p('frame_buffer_s', 5.0))),
+            persist=bool(p('persist', True)), rebuild=bool(p('rebuild', False)),
+            max_arrays_per_update=int(p('max_arrays_per_update', 2000)), retry_s=self.retry_s,
+            # Services (not markers) also answer with objects seen fewer than min_times_seen times.
+            include_unconfirmed=bool(p('include_unconfirmed', False)),
+            known_labels=self._known_labels(p('names', 'coco.names')),
+            trash_name=objects_collection + '_trash', log=_RosLog())
+        self.markers = MarkerBuilder(self.map_frame, config.shape_scale,
+                                     alpha=float(p('marker_alpha', 0.6)),
+                                     text_height=float(p('text_height', 0.06)))
+        self._wake = threading.Event()
+        self._stopping = threading.Event()   # set at shutdown: ends the waits for the database
+        rospy.on_shutdown(self._stopping.set)
+
+        # Moved and removed objects: evidence from the clouds of the fused arrays.
+        self.evidence_enabled = bool(p('evidence_enabled', True))
+        self.cloud_topic = p('cloud_topic', '/hsrb/head_rgbd_sensor/depth_registered/rectified_points')
+        self.camera_frame = p('camera_frame', 'head_rgbd_sensor_rgb_frame')
+        self.tf_timeout = float(p('tf_timeout', 0.5))
+        self.frame_downsample = int(p('frame_downsample', 2))
+
+        self.marker_pub = rospy.Publisher('/yolo_store/markers', MarkerArray, queue_size=1, latch=True)
+        self.timing_pub = rospy.Publisher('/yolo_store/timing', StageTiming, queue_size=50)
+        rospy.Service('~get_objects', GetObjects, self.handle_get_objects)
+        rospy.Service('~query_objects', QueryObjects, self.handle_query)
+        rospy.Service('~delete_object', DeleteObject, self.handle_delete)
+        rospy.Service('~clear_map', ClearMap, self.handle_clear)
+        if self.evidence_enabled:
+            self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(30))
+            self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
+            rospy.Subscriber(self.cloud_topic, PointCloud2, self.on_cloud, queue_size=2, buff_size=2 ** 24,
+                             tcp_nodelay=True)
+        rospy.Subscriber('/yolo_store/pom_array', pom_Array, lambda _msg: self._wake.set(), queue_size=10)
+
+    def _known_labels(self, names):
+        try:
+            return [canonical_label(n) for n in read_names(resolve_model_file(names))]
+        except OSError as e:
+            rospy.logwarn('object_map: detector class names %s not readable (%s); queries know only '
+                          'the labels in the map', names, e)
+            return []
+
+    # ---- inputs and outputs --------------------------------------------------------
+    def on_cloud(self, msg):
+        """Keep a compact frame of every cloud, for the evidence of its array once fused."""
+        frame_id = msg.header.frame_id or self.camera_frame
+        try:
+            xyz, _ = cloud_to_arrays(msg, need_color=False)
+            tf = self.tf_buffer.lookup_transform(self.map_frame, frame_id, msg.header.stamp,
+                                                 rospy.Duration(self.tf_timeout))
+            frame = prepare_frame(msg.header.stamp.to_nsec(), xyz, transform_to_matrix(tf),
+                                  downsample=self.frame_downsample)
+        except (CloudError, EvidenceError, tf2_ros.TransformException) as e:
+            rospy.logwarn_throttle(10, 'object_map: cloud at %.3f (frame "%s") gives no evidence: %s'
+                                   % (msg.header.stamp.to_sec(), frame_id, e))
+            return
+        self.map.add_frame(frame)
+
+    def publish_markers(self, _event=None):
+        self.marker_pub.publish(self.map.build_markers(self.markers))
+
+    def publish_timing(self, report):
+        """One StageTiming per fused update, stamped with the newest fused array's stamp."""
+        t = StageTiming()
+        t.header.stamp = report.stamp
+        t.header.frame_id = self.map_frame
+        t.node = rospy.get_name()
+        t.message_id = int(self.map.last_message_id)
+        t.stages = [name for name, _ in report.stages]
+        t.ms = [float(ms) for _, ms in report.stages]
+        self.timing_pub.publish(t)
+
+    # ---- services ------------------------------------------------------------------
+    def handle_get_objects(self, req):
+        if not self.map.ready:
+            raise rospy.ServiceException(self.map.not_ready_message())
+        objects = [to_map_object(*o) for o in self.map.served_objects()]
+        if req.include_removed:
+            try:
+                objects += [to_map_object(*o, removed=True) for o in self.map.removed_objects()]
+            except DB_ERRORS as e:
+                rospy.logwarn('object_map: get_objects: the removed objects cannot be read (%s); '
+                              'answering with the objects in the map only', short_error(e))
+        return GetObjectsResponse(objects=objects)
+
+    def handle_query(self, req):
+        if not self.map.ready:
+            return QueryObjectsResponse(success=False, message=self.map.not_ready_message())
+        try:
+            r, found = self.map.query(req.mode, req.label, req.point, req.radius, req.k, req.reference_label)
+        except QueryError as e:
+            rospy.logwarn('object_map: query refused: %s', e)
+            return QueryObjectsResponse(success=False, message=str(e))
+        return QueryObjectsResponse(success=True, message=r.message, objects=[to_map_object(*o) for o in found],
+                                    distances=r.distances)
+
+    def _run(self, kind, object_id=None):
+        """A delete or clear run by the update thread: (success, removed, message)."""
+        if not self.map.ready:
+            return False, 0, self.map.not_ready_message()
+        command = self.map.submit(kind, object_id)
+        self._wake.set()
+        result = command.wait(COMMAND_TIMEOUT_S)
+        if result is None and command.cancel():
+            return False, 0, 'map busy for %.0f s (fusing a long history?): nothing changed, ask again' \
+                % COMMAND_TIMEOUT_S
+        return command.wait()   # started: it finishes
+
+    def handle_delete(self, req):
+        success, _, message = self._run('delete', req.id)
+        return DeleteObjectResponse(success=success, message=message)
+
+    def handle_clear(self, _req):
+        success, removed, message = self._run('clear')
+        return ClearMapResponse(success=success, removed=removed, message=message)
+
+    # ---- main loop -----------------------------------------------------------------
+    def spin(self):
+        if not self.map.restore(self._stopping) or rospy.is_shutdown():
+            rospy.loginfo('object_map: shut down while waiting for the database %s', self.uri)
+            return
+        self.publish_markers()
+        rospy.Timer(rospy.Duration(1.0 / self.publish_rate), self.publish_markers)
+        period = 1.0 / self.poll_rate
+        while not rospy.is_shutdown():
+            try:
+                report = self.map.update_once()
+            except DB_ERRORS as e:
+                rospy.logwarn_throttle(10, 'object_map: database %s not reachable (%s); retrying'
+                                       % (self.uri, short_error(e)))
+                report = None
+                self._stopping.wait(min(period, self.retry_s))
+            if report is not None:
+                if report.markers_changed:
+                    self.publish_markers()
+                if report.arrays:
+                    self.publish_timing(report)
+                if report.more:
+                    continue            # more are waiting: read on at once
+            self._wake.wait(period)
+            self._wake.clear()
+        self.map.refuse_commands('object_map is shutting down: nothing changed')
+
+
+def main():
+    rospy.init_node('object_map')
+    node = ObjectMapNode()
+    node.spin()

@@ -1,0 +1,118 @@
+"""Node ``yolo``: YOLO detection on RGB images (yolo_store.detection.detector).
+
+Service ``~detect`` (yolo_store/Detect): image -> BoundingBoxes. With ``~image_topic``
+set it also subscribes to that image topic and publishes ``~bounding_boxes``
+(yolo_store/BoundingBoxes). While something subscribes to ``~detections_image`` every
+detected image is published there with its boxes drawn. Boxes always carry the image's stamp and frame
+(``header``) and the image header (``image_header``), never the time of detection,
+so downstream tf lookups use the time the image was taken.
+"""
+import threading
+import time
+
+import numpy as np
+import rospy
+
+from yolo_store.detection.detector import Detector, DetectorError, draw_detections
+from yolo_store.detection.models import DEFAULT_MODEL
+from yolo_store.conversions.image import ImageError, image_to_rgb, rgb_to_image
+from yolo_store.msg import BoundingBox, BoundingBoxes
+from yolo_store.srv import Detect, DetectResponse
+from sensor_msgs.msg import Image
+
+
+def _name_list(value, param):
+    if value in (None, '', []):
+        return []
+    if isinstance(value, str):  # "cup, bottle" from the command line
+        return [v.strip() for v in value.split(',') if v.strip()]
+    if isinstance(value, (list, tuple)):
+        return [str(v) for v in value]
+    raise DetectorError('~%s must be a list of class names, got %r' % (param, value))
+
+
+def boxes_message(detections, image_header):
+    """BoundingBoxes of detections, stamped with the image's header."""
+    msg = BoundingBoxes()
+    msg.header.stamp = image_header.stamp
+    msg.header.frame_id = image_header.frame_id
+    msg.image_header = image_header
+    for d in detections:
+        msg.bounding_boxes.append(BoundingBox(
+            probability=d.score, xmin=int(round(d.xmin)), ymin=int(round(d.ymin)),
+            xmax=int(round(d.xmax)), ymax=int(round(d.ymax)), id=d.class_id, Class=d.label))
+    return msg
+
+
+class YoloNode:
+    def __init__(self):
+        self.detector = Detector(
+            model=rospy.get_param('~model', DEFAULT_MODEL),
+            weights=rospy.get_param('~weights', '') or None,
+            names=rospy.get_param('~names', '') or None,
+            input_size=(int(rospy.get_param('~input_width', 416)), int(rospy.get_param('~input_height', 320))),
+            conf_threshold=float(rospy.get_param('~confidence_threshold', 0.35)),
+            nms_iou=float(rospy.get_param('~nms_iou', 0.45)),
+            cross_class_nms_iou=float(rospy.get_param('~cross_class_nms_iou', 0.7)),
+            threads=int(rospy.get_param('~threads', 2)),
+            classes=_name_list(rospy.get_param('~classes', []), 'classes'),
+            exclude_classes=_name_list(rospy.get_param('~exclude_classes', []), 'exclude_classes'))
+        d = self.detector
+        if d.input_size_note:
+            rospy.logwarn('yolo: %s; ~input_width/~input_height are ignored', d.input_size_note)
+        start = time.monotonic()
+        d.detect(np.full((480, 640, 3), 127, np.uint8))  # first run allocates; keep it out of requests
+        rospy.loginfo('yolo: %s model %s, %d classes, input %dx%d, threshold %.2f, NMS IoU %.2f '
+                      'and %.2f across classes (warm-up %.0f ms)', d.kind, d.model_path, len(d.names),
+                      d.in_width, d.in_height, d.conf_threshold, d.nms_iou, d.cross_class_nms_iou,
+                      (time.monotonic() - start) * 1e3)
+        self.count = 0
+        self.count_lock = threading.Lock()
+        self.service = rospy.Service('~detect', Detect, self.on_detect)
+        self.publisher = rospy.Publisher('~bounding_boxes', BoundingBoxes, queue_size=10)
+        # The image with the boxes drawn (for RViz); drawn only while someone subscribes.
+        self.image_publisher = rospy.Publisher('~detections_image', Image, queue_size=1)
+        topic = rospy.get_param('~image_topic', '')
+        self.subscriber = None
+        if topic:
+            # queue of one and a large buffer: always work on the newest image
+            self.subscriber = rospy.Subscriber(topic, Image, self.on_image, queue_size=1, buff_size=2 ** 24)
+            rospy.loginfo('yolo: detecting on %s, boxes on %s', self.subscriber.resolved_name,
+                          self.publisher.resolved_name)
+        rospy.loginfo('yolo: serving %s', self.service.resolved_name)
+
+    def _run(self, image):
+        rgb = image_to_rgb(image)
+        start = time.monotonic()
+        detections = self.detector.detect(rgb)
+        with self.count_lock:
+            self.count += 1
+            n = self.count
+        rospy.logdebug('yolo: image %d (%dx%d) -> %d boxes in %.1f ms', n, rgb.shape[1], rgb.shape[0],
+                       len(detections), (time.monotonic() - start) * 1e3)
+        if self.image_publisher.get_num_connections() > 0:
+            self.image_publisher.publish(rgb_to_image(draw_detections(rgb, detections), image.header, 'rgb8'))
+        return boxes_message(detections, image.header)
+
+    def on_detect(self, request):
+        try:
+            return DetectResponse(boxes=self._run(request.image))
+        except (ImageError, DetectorError) as e:
+            rospy.logwarn('yolo: %s request rejected: %s', self.service.resolved_name, e)
+            raise rospy.ServiceException('bad image: %s' % e)
+
+    def on_image(self, image):
+        try:
+            self.publisher.publish(self._run(image))
+        except (ImageError, DetectorError) as e:
+            rospy.logwarn_throttle(5.0, 'yolo: image on %s skipped: %s' % (self.subscriber.resolved_name, e))
+
+
+def main():
+    rospy.init_node('yolo')
+    try:
+        YoloNode()
+    except DetectorError as e:
+        rospy.logfatal('yolo: %s', e)
+        raise SystemExit(1)
+    rospy.spin()

@@ -1,0 +1,481 @@
+"""The message history: pom_Array documents in mongodb_store's format (no rospy).
+
+Every node and command-line tool reads and writes the stored detections through
+``ArrayHistory``, so the document layout, the indexes and the id bookkeeping exist
+once.  A document is what mongodb_store's ``util.store_message`` writes: the message
+fields at the top level (nested messages as sub-documents, times as
+``{secs, nsecs}``) plus ``_meta`` with ``stored_type``, ``stored_class``,
+``inserted_at``, ``inserted_by``, ``published_at``, ``timestamp`` and ``name``.
+
+Query rules (they matter on servers that read every document inside the index bounds
+before applying sort or limit): every query is an indexed equality or a bounded
+``message_id`` range; the highest id lives in one counter document and is never found
+by sorting or counting the collection.  No query carries ``hint``: SecantusDB answers
+a hinted query with a full scan, while its planner picks the index by itself.
+"""
+import datetime
+import hashlib
+import io
+import logging
+import math
+import numbers
+
+import bson
+import pymongo
+import pymongo.errors
+from pymongo import WriteConcern
+
+import genpy
+from yolo_store.msg import pom_Array
+
+# The oldest pymongo this package is built and tested with (package.xml, tools/requirements.txt).
+# Debian 12's python3-pymongo is 3.11: without this check it fails below, on
+# pymongo.errors.NotPrimaryError (pymongo 3.12).
+PYMONGO_REQUIRED = (4, 6)
+if tuple(pymongo.version_tuple[:2]) < PYMONGO_REQUIRED:
+    raise ImportError('yolo_store needs pymongo >= %d.%d, found %s in %s; install it with pip '
+                      '(pip install "pymongo>=4.6,<5", as tools/requirements.txt does)'
+                      % (PYMONGO_REQUIRED + (pymongo.version, pymongo.__file__)))
+
+log = logging.getLogger(__name__)
+
+STORED_TYPE = pom_Array._type
+STORED_CLASS = pom_Array.__module__ + '.' + pom_Array.__name__
+MESSAGE_ID_INDEX = 'message_id_unique'
+INSERTED_AT_INDEX = '_meta.inserted_at_1'
+COUNTER_COLLECTION = 'yolo_store_counters'
+# The server refuses larger documents (as mongod does).
+MAX_DOCUMENT_BYTES = 16 * 1024 * 1024
+INT32_MIN, INT32_MAX = -2 ** 31, 2 ** 31 - 1
+# message_id is int32 in pom_Array, StorePomArray and GetMaxIndex, and producers take
+# GetMaxIndex + 1 as their id: the highest id stored (requested or assigned) is one
+# below INT32_MAX, so that the next id still fits.  Documents with a larger id (written
+# by an older version) are ignored with a warning: not counted, not read.
+MAX_MESSAGE_ID = INT32_MAX - 1
+
+# Errors meaning "the server is not reachable right now" (retry later), as opposed to
+# errors about the document itself.
+CONNECTION_ERRORS = (pymongo.errors.ConnectionFailure, pymongo.errors.ServerSelectionTimeoutError,
+                     pymongo.errors.NetworkTimeout, pymongo.errors.AutoReconnect,
+                     pymongo.errors.NotPrimaryError, pymongo.errors.WTimeoutError)
+
+
+class StoreDocumentError(ValueError):
+    """A document in the collection is not a readable yolo_store/pom_Array."""
+
+
+class InvalidArrayError(ValueError):
+    """A pom_Array that must not be stored (the text says which element and why)."""
+
+
+class MessageIdError(InvalidArrayError):
+    """A requested message_id beyond MAX_MESSAGE_ID, or no id left to assign."""
+
+
+def check_message_id(message_id):
+    """Raise MessageIdError for a requested id that must not be stored (0 or less: assign one)."""
+    if isinstance(message_id, bool) or not isinstance(message_id, numbers.Integral):
+        raise MessageIdError('message_id %r is not an integer' % (message_id,))
+    if message_id > MAX_MESSAGE_ID:
+        raise MessageIdError('message_id %d is above %d, the highest id stored (message_id is int32 and '
+                             'the next id, GetMaxIndex + 1, must still fit); send 0 to have one assigned'
+                             % (int(message_id), MAX_MESSAGE_ID))
+
+
+def no_id_left():
+    return MessageIdError('no message_id left: %d, the highest id the int32 message_id allows, is taken; '
+                          'nothing stored (start a new collection)' % MAX_MESSAGE_ID)
+
+
+# ---------------------------------------------------------------- message <-> document
+
+def _value_to_bson(value, slot_type):
+    if isinstance(value, genpy.Message):
+        return message_to_dict(value)
+    if isinstance(value, (genpy.Time, genpy.Duration)):
+        return {'secs': int(value.secs), 'nsecs': int(value.nsecs)}
+    if isinstance(value, (bytes, bytearray)):
+        return bson.Binary(bytes(value))
+    if isinstance(value, (list, tuple)):
+        item_type = slot_type[:slot_type.index('[')] if slot_type and '[' in slot_type else None
+        return [_value_to_bson(v, item_type) for v in value]
+    return value
+
+
+def message_to_dict(msg):
+    """The fields of a genpy message as a nested dict (mongodb_store's msg_to_document)."""
+    return {slot: _value_to_bson(getattr(msg, slot), slot_type)
+            for slot, slot_type in zip(msg.__slots__, msg._slot_types)}
+
+
+def _fill(msg, doc, path):
+    if not isinstance(doc, dict):
+        raise StoreDocumentError('%s: expected a sub-document, got %s' % (path or 'document', type(doc).__name__))
+    for slot, slot_type in zip(msg.__slots__, msg._slot_types):
+        if slot not in doc:
+            raise StoreDocumentError('%s: field "%s" missing' % (path or 'document', slot))
+        value = doc[slot]
+        where = '%s.%s' % (path, slot) if path else slot
+        current = getattr(msg, slot)
+        if isinstance(current, genpy.Message):
+            _fill(current, value, where)
+        elif isinstance(current, (genpy.Time, genpy.Duration)):
+            if not isinstance(value, dict) or 'secs' not in value or 'nsecs' not in value:
+                raise StoreDocumentError('%s: expected {secs, nsecs}, got %r' % (where, value))
+            setattr(msg, slot, type(current)(int(value['secs']), int(value['nsecs'])))
+        elif slot_type.endswith(']') and '/' in slot_type:
+            if not isinstance(value, list):
+                raise StoreDocumentError('%s: expected a list, got %s' % (where, type(value).__name__))
+            item_class = genpy.message.get_message_class(slot_type[:slot_type.index('[')])
+            items = []
+            for i, item_doc in enumerate(value):
+                item = item_class()
+                _fill(item, item_doc, '%s[%d]' % (where, i))
+                items.append(item)
+            setattr(msg, slot, items)
+        elif slot_type in ('float32', 'float64'):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise StoreDocumentError('%s: expected a number, got %r' % (where, value))
+            setattr(msg, slot, float(value))
+        elif slot_type == 'string':
+            if not isinstance(value, str):
+                raise StoreDocumentError('%s: expected a string, got %r' % (where, value))
+            setattr(msg, slot, value)
+        elif slot_type == 'bool':
+            setattr(msg, slot, bool(value))
+        elif 'int' in slot_type and '[' not in slot_type:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise StoreDocumentError('%s: expected an integer, got %r' % (where, value))
+            setattr(msg, slot, value)
+        else:
+            setattr(msg, slot, bytes(value) if isinstance(value, bson.Binary) else value)
+
+
+def to_message(doc):
+    """A stored document → ``pom_Array``; raises StoreDocumentError when it is not one."""
+    if not isinstance(doc, dict):
+        raise StoreDocumentError('not a document: %r' % (doc,))
+    meta = doc.get('_meta')
+    stored_type = meta.get('stored_type') if isinstance(meta, dict) else None
+    if stored_type != STORED_TYPE:
+        raise StoreDocumentError('document %s has stored_type %r, not %r'
+                                 % (doc.get('_id'), stored_type, STORED_TYPE))
+    msg = pom_Array()
+    _fill(msg, doc, '')
+    try:
+        # Serializing checks every value against its ROS type (ranges, lengths).
+        msg.serialize(io.BytesIO())
+    except (genpy.SerializationError, ValueError, TypeError, OverflowError) as e:
+        raise StoreDocumentError('document %s does not fit yolo_store/pom_Array: %s' % (doc.get('_id'), e))
+    return msg
+
+
+def _utc(seconds):
+    return datetime.datetime.fromtimestamp(seconds, datetime.timezone.utc).replace(tzinfo=None)
+
+
+def to_document(msg, inserted_by='', name='', inserted_at=None, message_id=None):
+    """``pom_Array`` → mongodb_store document (with a client-side ``_id``).
+
+    ``inserted_at`` is seconds since the epoch (default: now); ``message_id`` overrides
+    the message's own id.  Datetimes are naive UTC, as mongodb_store stores them.
+    """
+    doc = message_to_dict(msg)
+    if message_id is not None:
+        doc['message_id'] = int(message_id)
+    now = inserted_at if inserted_at is not None else datetime.datetime.now(datetime.timezone.utc).timestamp()
+    stamp = msg.header.stamp
+    meta = {'stored_type': STORED_TYPE, 'stored_class': STORED_CLASS,
+            'inserted_at': _utc(now), 'inserted_by': inserted_by or ''}
+    if not stamp.is_zero():
+        meta['published_at'] = _utc(stamp.to_sec())
+        meta['timestamp'] = int(stamp.to_nsec())
+    else:
+        meta['timestamp'] = int(round(now * 1e9))
+    if name:
+        meta['name'] = name
+    doc['_meta'] = meta
+    doc['_id'] = bson.ObjectId()
+    return doc
+
+
+def retry_key_id(doc, producer):
+    """A deterministic ``_id`` for a stamped array of one producer, so that the same array
+    sent again (a retry) is the same document and never a second one.
+
+    ``producer`` names the sending process (e.g. its ROS name and XML-RPC URI).  The key
+    is the producer, ``header.stamp``, ``header.frame_id`` and the boxes (``msgs``); the
+    ``message_id`` asked for and ``header.seq`` are not part of it.  The ObjectId's time
+    is the array's stamp, the other 8 bytes hash the key.  None for an unstamped array
+    (its stamp does not tell one array from the next).
+    """
+    stamp = doc.get('header', {}).get('stamp', {})
+    secs, nsecs = int(stamp.get('secs', 0)), int(stamp.get('nsecs', 0))
+    if not (secs or nsecs) or not producer:
+        return None
+    key = bson.encode({'producer': str(producer), 'stamp': [secs, nsecs],
+                       'frame_id': doc['header'].get('frame_id', ''), 'msgs': doc.get('msgs', [])})
+    return bson.ObjectId((secs & 0xFFFFFFFF).to_bytes(4, 'big') + hashlib.sha256(key).digest()[:8])
+
+
+def message_part(doc):
+    """The message fields of a document (without ``_id`` and ``_meta``), for comparisons."""
+    return {k: v for k, v in doc.items() if k not in ('_id', '_meta')}
+
+
+def validate_array(msg):
+    """Raise InvalidArrayError naming the first element that must not be stored.
+
+    A requested ``message_id`` must not be above MAX_MESSAGE_ID.  Coordinates,
+    extents and confidences must be finite numbers and extents not negative.  Label
+    names are stored as values, so ``$`` and ``.`` in them are kept as they are (only
+    field names are restricted in MongoDB).
+    """
+    if not isinstance(msg, pom_Array):
+        raise InvalidArrayError('expected yolo_store/pom_Array, got %s' % type(msg).__name__)
+    check_message_id(msg.message_id)
+    for i, box in enumerate(msg.msgs):
+        for field in ('x', 'y', 'z', 'lx', 'ly', 'lz'):
+            v = getattr(box, field)
+            if not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise InvalidArrayError('element %d (label "%s"): %s is %r, not a finite number'
+                                        % (i, box.label.name, field, v))
+        for field in ('lx', 'ly', 'lz'):
+            if getattr(box, field) < 0:
+                raise InvalidArrayError('element %d (label "%s"): extent %s is negative (%r)'
+                                        % (i, box.label.name, field, getattr(box, field)))
+        c = box.label.confidence
+        if not isinstance(c, (int, float)) or not math.isfinite(c):
+            raise InvalidArrayError('element %d (label "%s"): confidence is %r, not a finite number'
+                                    % (i, box.label.name, c))
+        if not isinstance(box.label.name, str):
+            raise InvalidArrayError('element %d: label name is not a string' % i)
+
+
+def check_document_size(doc):
+    size = len(bson.encode(doc))
+    if size > MAX_DOCUMENT_BYTES:
+        raise InvalidArrayError('array with %d elements is %.1f MB as a document, over the %d MB limit'
+                                % (len(doc.get('msgs', [])), size / 1e6, MAX_DOCUMENT_BYTES // (1024 * 1024)))
+    return size
+
+
+# ---------------------------------------------------------------------------- the store
+
+class ArrayHistory:
+    """pom_Array history in one collection of a MongoDB-protocol server.
+
+    Writes are acknowledged with ``j=True`` (journaled).  Ids are unique through a
+    unique (sparse, so other message types in a shared mongodb_store collection are
+    unaffected) index on ``message_id``; the highest id is kept in one counter document
+    in ``yolo_store_counters``.
+    """
+
+    def __init__(self, uri, database='message_store', collection='message_store', client=None,
+                 timeout_s=5.0, logger=None, bounded=False):
+        """``bounded``: every server round trip (server selection, connecting, waiting for a
+        pooled connection, each reply) waits at most ``timeout_s`` and the driver does not
+        retry it, so a hung server is reported within ``timeout_s`` (for callers that
+        retry themselves, like the database node with its spool).  Otherwise replies may
+        take up to max(timeout_s, 10 s) and one retry."""
+        self.uri = uri
+        self.log = logger or log
+        self._own_client = client is None
+        if client is None:
+            ms = int(timeout_s * 1000)
+            if bounded:
+                client = pymongo.MongoClient(uri, serverSelectionTimeoutMS=ms, connectTimeoutMS=ms,
+                                             socketTimeoutMS=ms, waitQueueTimeoutMS=ms,
+                                             retryWrites=False, retryReads=False)
+            else:
+                client = pymongo.MongoClient(uri, serverSelectionTimeoutMS=ms, connectTimeoutMS=ms,
+                                             socketTimeoutMS=max(ms, 10000), retryWrites=True)
+        self.client = client
+        db = client[database]
+        self.collection = db.get_collection(collection, write_concern=WriteConcern(w=1, j=True))
+        self.counters = db.get_collection(COUNTER_COLLECTION, write_concern=WriteConcern(w=1, j=True))
+        self.counter_id = '%s.%s.message_id' % (database, collection)
+        self._ready = False
+
+    def close(self):
+        if self._own_client:
+            self.client.close()
+
+    def ping(self):
+        self.client.admin.command('ping')
+
+    # -- setup ----------------------------------------------------------------------
+    def ensure(self):
+        """Create the indexes and the counter document once (idempotent, race-safe)."""
+        if self._ready:
+            return
+        for keys, options in (([('message_id', pymongo.ASCENDING)],
+                               {'name': MESSAGE_ID_INDEX, 'unique': True, 'sparse': True}),
+                              ([('_meta.inserted_at', pymongo.ASCENDING)], {'name': INSERTED_AT_INDEX})):
+            try:
+                self.collection.create_index(keys, **options)
+            except pymongo.errors.OperationFailure as e:
+                if isinstance(e, CONNECTION_ERRORS):
+                    raise
+                # A collection written by others (duplicate ids, an index of the same
+                # name with other options): keep working; new ids still come from the counter.
+                self.log.warning('could not create index %s on %s: %s; ids assigned from now on stay '
+                                 'unique through the counter only', options['name'],
+                                 self.collection.full_name, str(e)[:300])
+        if self.counters.find_one({'_id': self.counter_id}) is None:
+            # A collection written without a counter (e.g. restored from a dump): find its
+            # highest id once.  Afterwards the counter is kept current on every insert.
+            start = self._highest_stored_id()
+            for _ in range(5):
+                try:
+                    self.counters.update_one({'_id': self.counter_id},
+                                             {'$setOnInsert': {'max_index': start}}, upsert=True)
+                    break
+                except pymongo.errors.DuplicateKeyError:
+                    continue  # another client created it at the same moment
+        self._warn_out_of_range_ids()
+        self._ready = True
+
+    def _highest_stored_id(self):
+        """Highest id in range by one sorted query (only where there is no usable counter)."""
+        top = self.collection.find_one({'message_id': {'$gt': INT32_MIN - 1, '$lte': MAX_MESSAGE_ID}},
+                                       {'message_id': 1}, sort=[('message_id', pymongo.DESCENDING)])
+        return max(top['message_id'], 0) if top and isinstance(top.get('message_id'), int) else 0
+
+    def _warn_out_of_range_ids(self):
+        """Warn about documents with ids above MAX_MESSAGE_ID (an indexed range, normally empty)."""
+        ids = [d.get('message_id') for d in self.collection.find(
+            {'message_id': {'$gt': MAX_MESSAGE_ID}}, {'message_id': 1}).limit(10)]
+        if ids:
+            self.log.warning('%s has documents with message_id above %d (%s%s; written by an older version?): '
+                             'message_id is int32, they are not counted as the highest id and not read',
+                             self.collection.full_name, MAX_MESSAGE_ID, ', '.join(str(i) for i in ids),
+                             ', ...' if len(ids) == 10 else '')
+
+    # -- ids ------------------------------------------------------------------------
+    def max_index(self):
+        """Highest message_id stored (0 when empty): the counter plus any id above it."""
+        self.ensure()
+        counter = self.counters.find_one({'_id': self.counter_id}) or {}
+        top = int(counter.get('max_index', 0))
+        if top > MAX_MESSAGE_ID:
+            # Raised beyond the int32 range by an older version: set it back to the
+            # highest id in range (once; the filter leaves a counter repaired meanwhile).
+            bad, top = top, self._highest_stored_id()
+            self.counters.update_one({'_id': self.counter_id, 'max_index': {'$gt': MAX_MESSAGE_ID}},
+                                     {'$set': {'max_index': top}})
+            self.log.warning('the message_id counter %s was %d, beyond the int32 range; set back to %d, '
+                             'the highest id in range', self.counter_id, bad, top)
+            self._warn_out_of_range_ids()
+        # An insert whose counter update did not happen (crash in between) is found by
+        # this range query, normally empty and always bounded by the index.
+        above = [d['message_id'] for d in self.collection.find(
+            {'message_id': {'$gt': top, '$lte': MAX_MESSAGE_ID}}, {'message_id': 1})
+            if isinstance(d.get('message_id'), int)]
+        if above:
+            top = max(above)
+            self._bump_counter(top)
+        return top
+
+    def _bump_counter(self, message_id):
+        self.counters.update_one({'_id': self.counter_id}, {'$max': {'max_index': int(message_id)}}, upsert=True)
+
+    def find_by_id(self, message_id, projection=None):
+        self.ensure()
+        return self.collection.find_one({'message_id': int(message_id)}, projection)
+
+    # -- writes ---------------------------------------------------------------------
+    def insert(self, array_msg_or_doc, inserted_by='', name='', message_id=None, reassign=True):
+        """Store one pom_Array (message or document from ``to_document``); return its id.
+
+        The id is the document's ``message_id`` when it is > 0 and free, otherwise the
+        next free one (``reassign=False``: raise DuplicateKeyError instead).  Storing the
+        same document again (same ``_id``), or the same content under the same id, is
+        not a second copy: the stored id is returned.  Raises MessageIdError, storing
+        nothing, for a requested id above MAX_MESSAGE_ID or when no id is left.
+        """
+        self.ensure()
+        if isinstance(array_msg_or_doc, dict):
+            doc = dict(array_msg_or_doc)
+            doc.setdefault('_id', bson.ObjectId())
+            if message_id is not None:
+                doc['message_id'] = int(message_id)
+        else:
+            validate_array(array_msg_or_doc)
+            doc = to_document(array_msg_or_doc, inserted_by=inserted_by, name=name, message_id=message_id)
+        check_document_size(doc)
+        wanted = doc.get('message_id', 0)
+        if isinstance(wanted, int):
+            check_message_id(wanted)
+        if not isinstance(wanted, int) or wanted <= 0:
+            wanted = self.max_index() + 1
+            if wanted > MAX_MESSAGE_ID:
+                raise no_id_left()
+        candidate = wanted
+        for _ in range(1000):
+            doc['message_id'] = candidate
+            try:
+                self.collection.insert_one(doc)
+            except pymongo.errors.DuplicateKeyError:
+                stored = self.collection.find_one({'_id': doc['_id']}, {'message_id': 1})
+                if stored is not None:
+                    # A retry of a write that reached the server before its answer was lost.
+                    return stored['message_id']
+                existing = self.find_by_id(candidate)
+                if existing is not None and message_part(existing) == message_part(doc):
+                    return candidate  # the same array stored again under its own id
+                if not reassign:
+                    raise
+                candidate = max(candidate + 1, self.max_index() + 1)
+                if candidate > MAX_MESSAGE_ID:
+                    raise no_id_left()
+                continue
+            self._bump_counter(candidate)
+            return candidate
+        raise RuntimeError('could not find a free message_id after 1000 tries')
+
+    def insert_many(self, docs):
+        """Bulk-insert documents that already carry distinct free ids (fast fill for tools)."""
+        self.ensure()
+        if not docs:
+            return 0
+        for d in docs:
+            check_message_id(d['message_id'])
+        self.collection.insert_many(docs, ordered=True)
+        self._bump_counter(max(d['message_id'] for d in docs))
+        return len(docs)
+
+    # -- reads ----------------------------------------------------------------------
+    def iter_since(self, message_id, batch_size=500, as_messages=False):
+        """Documents with ``message_id`` > the given one, ascending, in bounded batches.
+
+        Each query reads one id window of the unique index (``$gt lo, $lte hi``), so no
+        query ever touches more than the window; empty windows (gaps in the ids) double
+        the next window.  Documents that are not readable yolo_store/pom_Array are
+        skipped with a warning.  ``as_messages`` yields ``pom_Array`` instead.
+        """
+        self.ensure()
+        top = self.max_index()
+        lo = int(message_id)
+        width = max(1, int(batch_size))
+        while lo < top:
+            hi = min(lo + width, top)
+            cursor = self.collection.find({'message_id': {'$gt': lo, '$lte': hi}},
+                                          sort=[('message_id', pymongo.ASCENDING)],
+                                          batch_size=max(width, 100))
+            found = 0
+            for doc in cursor:
+                found += 1
+                try:
+                    msg = to_message(doc)
+                except StoreDocumentError as e:
+                    self.log.warning('skipping unreadable document in %s: %s',
+                                     self.collection.full_name, e)
+                    continue
+                yield msg if as_messages else doc
+            width = max(1, int(batch_size)) if found else width * 2
+            lo = hi
+
+    def iter_all(self, batch_size=500, as_messages=False):
+        """Every pom_Array document in id order (batched like ``iter_since``)."""
+        return self.iter_since(INT32_MIN - 1, batch_size=batch_size, as_messages=as_messages)

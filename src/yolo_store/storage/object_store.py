@@ -1,0 +1,152 @@
+"""The fused object map in the database: the ``objects`` collection (pymongo 4, no rospy).
+
+One document per fused object (``_id`` = object id, fields of
+``FusedObject.to_document``: label, votes, shape, position, size, weight, times
+seen, first/last seen) plus one state document (``_id`` ``"map_state"``,
+``kind`` ``"state"``) holding the last fused message_id, so a restarted map node
+restores the map at once and reads only newer messages.  Other programs read
+the objects with e.g. ``db.objects.find({"kind": "object", "label": "cup"})``.
+
+A save deletes the replaced objects, writes the changed ones, and writes the state
+last.  A save cut short (a kill -9 in the middle) leaves objects newer than the
+state or a wrong object count, which ``FusedMap.from_documents`` detects; the map
+is then rebuilt from the message history, which stays the source of truth.
+
+Deleted objects (a user's delete or clear) move to ``<collection>_trash`` with the
+time they were deleted, as mongodb_store does with its trash collections; objects that
+left the map on evidence (``kind: removed`` in the collection) are also recorded there
+(reason ``seen_empty``). Each trash entry has ``through_message_id``, the last message
+the map had fused when the object left, so a map rebuilt from the history lets the same
+objects leave at the same point (``load_forgotten``).
+"""
+import time
+
+import pymongo
+from pymongo import DeleteOne, ReplaceOne, UpdateOne
+
+STATE_ID = 'map_state'
+
+
+class ObjectStore:
+    def __init__(self, uri, database='message_store', collection='objects', client=None,
+                 timeout_ms=5000):
+        self.client = client or pymongo.MongoClient(uri, serverSelectionTimeoutMS=timeout_ms,
+                                                    connectTimeoutMS=timeout_ms)
+        self.db = self.client[database]
+        self.collection = self.db[collection]
+        self.trash = self.db[collection + '_trash']
+        self.documents_read = 0
+        self._indexed = False
+
+    def ensure_indexes(self):
+        if self._indexed:
+            return
+        self.collection.create_index([('kind', pymongo.ASCENDING), ('label', pymongo.ASCENDING)])
+        self.collection.create_index([('kind', pymongo.ASCENDING), ('last_seen_ns', pymongo.ASCENDING)])
+        self.trash.create_index([('deleted_at', pymongo.ASCENDING)])
+        self.trash.create_index([('through_message_id', pymongo.ASCENDING)])
+        self._indexed = True
+
+    def load(self, on_progress=None):
+        """(state document or None, object documents) as stored; ``on_progress(read,
+        total)`` is called as the documents arrive (total from the state, None without)."""
+        state = self.collection.find_one({'_id': STATE_ID})
+        total = None
+        if state is not None:
+            try:
+                total = int(state.get('object_count'))
+            except (TypeError, ValueError):
+                total = None
+        docs = []
+        if on_progress is not None:
+            on_progress(0, total)
+        for doc in self.collection.find({'kind': 'object'}, batch_size=500):
+            docs.append(doc)
+            if on_progress is not None and len(docs) % 500 == 0:
+                on_progress(len(docs), total)
+        if on_progress is not None:
+            on_progress(len(docs), total)
+        self.documents_read += len(docs) + (state is not None)
+        return state, docs
+
+    def load_removed(self):
+        """Documents of the objects that left the map on negative evidence (``kind: removed``)."""
+        docs = list(self.collection.find({'kind': 'removed'}).sort('_id', pymongo.ASCENDING))
+        self.documents_read += len(docs)
+        return docs
+
+    def save(self, state, objects=(), deleted_ids=()):
+        """Write changed object documents, delete ``deleted_ids``, then the state."""
+        self.ensure_indexes()
+        # Deletes first, then objects and state: the replaces travel as one command.
+        ops = [DeleteOne({'_id': int(i)}) for i in deleted_ids]
+        ops += [ReplaceOne({'_id': doc['object_id']}, dict(doc, _id=doc['object_id'], kind='object'),
+                           upsert=True) for doc in objects]
+        ops.append(ReplaceOne({'_id': STATE_ID}, dict(state, _id=STATE_ID, kind='state',
+                                                      saved_at=time.time()), upsert=True))
+        self.collection.bulk_write(ops, ordered=True)
+
+    def replace_all(self, state, objects):
+        """Make the collection hold exactly this map (after a rebuild from the history)."""
+        self.ensure_indexes()
+        ids = [doc['object_id'] for doc in objects]
+        # The state goes first, so a rewrite cut short leaves no state and is never taken for a map.
+        self.collection.delete_one({'_id': STATE_ID})
+        self.collection.delete_many({'kind': 'object', '_id': {'$nin': ids}})
+        self.save(state, objects)
+
+    def move_to_trash(self, object_ids, reason='', through_message_id=0):
+        """Copy the objects' documents to the trash collection and delete them; returns how many."""
+        object_ids = [int(i) for i in object_ids]
+        docs = list(self.collection.find({'kind': 'object', '_id': {'$in': object_ids}}))
+        if not docs:
+            return 0
+        now = time.time()
+        self.trash.bulk_write([self._trash_entry(d, now, reason, through_message_id) for d in docs], ordered=True)
+        self.collection.delete_many({'_id': {'$in': [d['_id'] for d in docs]}})
+        return len(docs)
+
+    def mark_removed(self, doc, removed_at, belief, through_message_id, record=True):
+        """An object that left the map on evidence: its document (``kind: removed``) and,
+        with ``record``, its trash entry (reason ``seen_empty``; not for a replayed removal)."""
+        fields = dict(doc, removed=True, removed_at=removed_at, belief=belief)
+        if record:
+            self.trash.bulk_write([self._trash_entry(dict(fields, _id=doc['object_id']), time.time(),
+                                                     'seen_empty', through_message_id)])
+        self.collection.replace_one({'_id': doc['object_id']}, dict(fields, _id=doc['object_id'], kind='removed'),
+                                    upsert=True)
+
+    @staticmethod
+    def _trash_entry(doc, now, reason, through_message_id):
+        return UpdateOne({'_id': '%d@%.6f' % (doc['_id'], now)},
+                         {'$set': dict({k: v for k, v in doc.items() if k != '_id'}, deleted_at=now,
+                                       reason=reason, through_message_id=int(through_message_id))}, upsert=True)
+
+    def load_forgotten(self, after=0):
+        """Trash entries of objects that left the map after message ``after``, in the order
+        they left (an entry written twice by a retried save counts once)."""
+        self.ensure_indexes()
+        docs = list(self.trash.find({'through_message_id': {'$gt': int(after)}}))
+        self.documents_read += len(docs)
+        docs.sort(key=lambda d: (int(d['through_message_id']), float(d.get('deleted_at', 0)), str(d['_id'])))
+        seen, out = set(), []
+        for d in docs:
+            key = (d.get('object_id'), int(d['through_message_id']), d.get('reason'))
+            if key not in seen:
+                seen.add(key)
+                out.append(d)
+        return out
+
+    def retire_forgotten(self):
+        """The history was replaced: the trash entries keep their record but are not
+        replayed into maps of the new history."""
+        self.trash.update_many({'through_message_id': {'$exists': True}},
+                               {'$rename': {'through_message_id': 'through_message_id_of_old_history'}})
+
+    def drop_removed(self):
+        """Delete the ``kind: removed`` documents (a rebuilt map numbers its objects afresh;
+        its trash entries bring the removals back)."""
+        self.collection.delete_many({'kind': 'removed'})
+
+    def close(self):
+        self.client.close()
