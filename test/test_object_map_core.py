@@ -119,6 +119,7 @@ def test_a_hung_database_at_start_is_said_and_stop_ends_the_wait(mongo_server, s
     m = stores.object_map(retry_s=0.1)
     m.object_store.client.close()
     m.object_store = ObjectStore(mongo_server.uri, timeout_ms=200)
+    m.object_store.client.admin.command('ping')   # connected before the server hangs
     stop = threading.Event()
     os.killpg(mongo_server.proc.pid, signal.SIGSTOP)
     try:

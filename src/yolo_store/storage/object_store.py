@@ -30,8 +30,10 @@ STATE_ID = 'map_state'
 class ObjectStore:
     def __init__(self, uri, database='message_store', collection='objects', client=None,
                  timeout_ms=5000):
+        # Every read and write bounded: a hung server (accepting, never answering) is an
+        # error after timeout_ms, not a wait for ever.
         self.client = client or pymongo.MongoClient(uri, serverSelectionTimeoutMS=timeout_ms,
-                                                    connectTimeoutMS=timeout_ms)
+                                                    connectTimeoutMS=timeout_ms, socketTimeoutMS=timeout_ms)
         self.db = self.client[database]
         self.collection = self.db[collection]
         self.trash = self.db[collection + '_trash']
