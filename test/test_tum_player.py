@@ -263,3 +263,27 @@ def test_realtime_wait_ends_on_shutdown():
     calls = []
     wait_until(1.0, clock, rate=1.0, sleep=lambda s: None, stop=lambda: calls.append(1) or len(calls) > 3)
     assert len(clock.reads) == 3
+
+
+def test_realtime_replay_of_the_whole_sequence_three_times_without_a_crash(rospy_node, start_node):
+    """The whole recorded sequence at its own rate, three runs one after the other: every
+    run publishes every frame with a pose and ends cleanly (the pacing once read the
+    simulated clock twice and crashed with a negative sleep in 2 of 4 such runs)."""
+    import re
+    data = shared_data('tum_fr1_desk')
+    for run in range(3):
+        name = 'test_player_full%d' % run
+        ns = '/' + name
+        cap = Capture(rospy_node, ns, name)
+        try:
+            node = start_node('play_tum', name=name, params=player_params(
+                ns, data, mode='realtime', rate=1.0, linger=0.5, camera_frame='test_player_cam_full'))
+            node.proc.wait(180)
+            log = node.log()
+            assert node.proc.returncode == 0 and 'Traceback' not in log, log[-3000:]
+            total, no_pose = map(int, re.search(r'(\d+) frames, (\d+) without a ground-truth pose', log).groups())
+            published = int(re.search(r'done: (\d+) frames published', log).group(1))
+            assert published == total - no_pose > 500, log[-2000:]
+            assert cap.done is True and len(cap.clouds) > 0.5 * published   # a slow subscriber may drop some
+        finally:
+            cap.close()
