@@ -40,6 +40,7 @@ catkin_package(CATKIN_DEPENDS geometry_msgs message_runtime sensor_msgs std_msgs
 catkin_install_python(PROGRAMS
   scripts/database_node
   scripts/evaluate_map
+  scripts/fetch_models
   scripts/mongo_server
   scripts/object_map_node
   scripts/object_mapping_node

@@ -27,7 +27,7 @@ import numpy as np
 
 from yolo_store.detection import darknet
 from yolo_store.detection.labels import canonical_label, read_names
-from yolo_store.detection.models import DEFAULT_MODEL, DEFAULT_NAMES, models_dir, resolve_model_file
+from yolo_store.detection.models import DEFAULT_MODEL, DEFAULT_NAMES, describe_search_path, resolve_model_file
 
 MIN_IMAGE_SIZE = 2      # px: narrower or lower images are refused (a single row or column shows no object)
 
@@ -214,7 +214,7 @@ class Detector:
     """YOLO detector on RGB uint8 images.
 
     model: ``.onnx`` file, or a darknet ``.cfg`` with ``weights``; a relative name is also
-    looked up in $YOLO_STORE_MODELS (default ``yolov3-tiny.onnx``, installed by setup).
+    looked up in the models search path (``yolo_store.detection.models``; default ``yolov3-tiny.onnx``).
     names: class names file (one per line); default: names stored in the model, else
     ``coco.names`` beside the model. input_size: (width, height), multiples of the model
     stride (32). classes / exclude_classes: allow / deny lists of class names.
@@ -230,8 +230,9 @@ class Detector:
 
         self.model_path = resolve_model_file(model)
         if not self.model_path or not os.path.isfile(self.model_path):
-            raise DetectorError('model file %r not found (also looked in %s; make setup installs '
-                                'the default model there)' % (model, models_dir()))
+            raise DetectorError('model file %r not found; looked in %s. A source checkout gets the default '
+                                'model from make setup, an install space from rosrun yolo_store fetch_models'
+                                % (model, describe_search_path()))
         try:
             if self.model_path.endswith('.cfg'):
                 if not weights:
