@@ -12,8 +12,9 @@ DEFAULT_MODEL = 'yolov3-tiny.onnx'
 DEFAULT_NAMES = 'coco.names'
 MODELS_ENV = 'YOLO_STORE_MODELS'
 
-# The source checkout this module is in (src/yolo_store/detection/models.py), if it is in one.
-_CHECKOUT = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', '..', '..'))
+# The source checkout this module is in (src/yolo_store/detection/models.py), if it is in one;
+# realpath: the devel space reaches the sources through the workspace's links (tools/setup.sh).
+_CHECKOUT = os.path.normpath(os.path.join(os.path.dirname(os.path.realpath(__file__)), '..', '..', '..'))
 # Where make setup puts the models of a source checkout.
 CHECKOUT_MODELS = os.path.join(_CHECKOUT, '.build', 'models')
 
