@@ -36,7 +36,8 @@ generate_messages(DEPENDENCIES geometry_msgs sensor_msgs std_msgs)
 catkin_package(CATKIN_DEPENDS geometry_msgs message_runtime sensor_msgs std_msgs visualization_msgs)
 
 # The user-facing executables, each named here (a new script is a decision, not a glob).
-# Installed with a shebang for PYTHON_EXECUTABLE; the devel space gets a wrapper too.
+# Installed with the shebang "/usr/bin/env <name of PYTHON_EXECUTABLE>" (so the venv must be
+# first on PATH, doc/install.md); the devel space gets a wrapper that runs PYTHON_EXECUTABLE.
 catkin_install_python(PROGRAMS
   scripts/database_node
   scripts/evaluate_map
