@@ -34,9 +34,12 @@ evidence of every frame's cloud):
 ``..._<scene>_<variant>``  the same with rules of issue "rooms it was never tuned on" off:
     ``before`` (none of them), ``class_sizes`` (the lifting's size fit alone), ``class_radius``
     (and the class radius), ``no_class_sizes`` / ``no_class_radius`` / ``no_detection_rate``
-    (every rule but that one), and ``detection_rate_<r>`` (another min_detection_rate).
+    (every rule but that one), ``detection_rate_<r>`` (another min_detection_rate), and
+    ``cut_views`` (the default with ``cut_views: true``; on fr1/desk the lifting's cut flags,
+    which pom_msg does not carry, are put into the boxes here).
 """
 import collections
+import dataclasses
 import itertools
 import os
 import sys
@@ -48,9 +51,9 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'
 import benchdoc  # noqa: E402
 import synthetic_room  # noqa: E402
 from helpers import shared_data  # noqa: E402
-from tum_detections import tum_pom_arrays  # noqa: E402
+from tum_detections import tum_cut_flags, tum_pom_arrays  # noqa: E402
 from yolo_store.mapping import lifting
-from yolo_store import tum  # noqa: E402
+from yolo_store.conversions import tum  # noqa: E402
 from yolo_store.conversions.cloud import depth_to_xyz  # noqa: E402
 from yolo_store.evaluation.map_quality import MapEntry, evaluate, load_entries  # noqa: E402
 from yolo_store.mapping.fusion import FusedMap, FusionConfig, boxes_from_array  # noqa: E402
@@ -63,6 +66,7 @@ VARIANTS = (('before', 'before: none of the three rules'), ('class_radius', '+ c
             (None, '+ detection rate: the default'), ('class_sizes', 'default + size fit (class_sizes: true)'),
             ('no_class_radius', 'default without the class radius'),
             ('no_detection_rate', 'default without the detection rate'),
+            ('cut_views', 'default + cut views (cut_views: true)'),
             ('input_416x416', 'default, detector input 416 x 416'),
             ('input_640x480', 'default, detector input 640 x 480'),
             ('detection_rate_0.02', 'min_detection_rate 0.02'), ('detection_rate_0.05', 'min_detection_rate 0.05'),
@@ -198,13 +202,18 @@ def quality_fr1_desk():
     plain = [boxes_from_array(a)[0] for a in tum_pom_arrays(step=1, class_sizes=False)]
     sized = [boxes_from_array(a)[0] for a in tum_pom_arrays(step=1, class_sizes=True)]
     assert len(frames) == len(sized) == len(plain)
+    # The lifting's cut flags (2D box at the image border), which pom_msg does not carry.
+    cut = [[dataclasses.replace(b, cut=c) for b, c in zip(boxes, flags)]
+           for boxes, flags in zip(plain, tum_cut_flags(step=1))]
+    assert all(len(b) == len(c) for b, c in zip(cut, tum_cut_flags(step=1)))
     quality('fr1_desk', None, fuse_with_evidence(plain, frames, FusionConfig()), truth)
     for variant, boxes, config in (
             ('before', plain, FusionConfig(**RULES_OFF)),
             ('class_radius', plain, FusionConfig(min_detection_rate=0.0)),
             ('class_sizes', sized, FusionConfig()),
             ('no_class_radius', plain, FusionConfig(class_radius_factor=0.0)),
-            ('no_detection_rate', plain, FusionConfig(min_detection_rate=0.0))) + tuple(
+            ('no_detection_rate', plain, FusionConfig(min_detection_rate=0.0)),
+            ('cut_views', cut, FusionConfig(cut_views=True))) + tuple(
             ('detection_rate_%g' % r, plain, FusionConfig(min_detection_rate=r)) for r in (0.02, 0.05, 0.1)):
         quality('fr1_desk', variant, fuse_with_evidence(boxes, frames, config), truth)
     quality_input_sizes(frames, truth)
@@ -243,7 +252,8 @@ def quality_synthetic_room():
             ('class_radius', lifting.LiftParams(), FusionConfig(min_detection_rate=0.0)),
             ('class_sizes', sized, FusionConfig()),
             ('no_class_radius', lifting.LiftParams(), FusionConfig(class_radius_factor=0.0)),
-            ('no_detection_rate', lifting.LiftParams(), FusionConfig(min_detection_rate=0.0))):
+            ('no_detection_rate', lifting.LiftParams(), FusionConfig(min_detection_rate=0.0)),
+            ('cut_views', lifting.LiftParams(), FusionConfig(cut_views=True))):
         quality('synthetic_room', variant, synthetic_room.room_map(observations, config, params), truth)
 
 

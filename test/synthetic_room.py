@@ -122,7 +122,7 @@ def room_map(observations, config, lift_params=lifting.LiftParams(), evidence=Tr
         stamp_ns = (k + 1) * 33000000
         lifted = lifting.lift_boxes(xyz, [b for _, b in dets], pose, params=lift_params,
                                     labels=[label for label, _ in dets])
-        result = fused.update_boxes(k + 1, [Box(tuple(r.centre), tuple(r.size), label, 0.8, stamp_ns)
+        result = fused.update_boxes(k + 1, [Box(tuple(r.centre), tuple(r.size), label, 0.8, stamp_ns, r.cut)
                                             for (label, _), r in zip(dets, lifted) if r.ok])
         if evidence:
             tracker.forget(result.removed)

@@ -248,3 +248,94 @@ def test_bad_rule_parameters_are_refused_naming_them(value):
     for name in ('min_detection_rate', 'class_radius_factor'):
         with pytest.raises(FusionConfigError, match=name):
             FusionConfig(**{name: value})
+
+
+# ------------------------------------------------------------- large objects seen in part
+
+WALL_TVS_X = 3.0
+# Two 1.0 m wide TVs on a wall, 0.2 m apart: from 1.4 m the camera (62 degrees across)
+# never sees both whole, and each is cut by the image border in many frames.
+WALL_TVS = [((WALL_TVS_X - 0.04, -0.6, 1.3), (0.06, 1.0, 0.6)), ((WALL_TVS_X - 0.04, 0.6, 1.3), (0.06, 1.0, 0.6))]
+
+
+def _wall_tv_views(frames=80, dist=1.4, seed=3):
+    """The lifted boxes, per frame, of the two wall TVs seen by a camera panning from 40
+    degrees left to 40 degrees right at ``dist`` m from the wall, a box per TV showing at
+    least 300 pixels of it (the boxes of its visible part: cut at the image border)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(frames):
+        pose = camera_pose(position=(WALL_TVS_X - dist, 0.0, 1.3), tilt_deg=0.0, yaw_deg=-40 + 80 * k / (frames - 1))
+        xyz, hit = render(pose, WALL_TVS, table=NO_TABLE, wall_x=WALL_TVS_X, noise=rng, hits=True)
+        boxes = []
+        for i in range(len(WALL_TVS)):
+            vv, uu = np.nonzero((hit == i) & np.isfinite(xyz[..., 2]))
+            if len(vv) >= 300:
+                boxes.append((int(uu.min()), int(vv.min()), int(uu.max()) + 1, int(vv.max()) + 1))
+        lifted = lifting.lift_boxes(xyz, boxes, pose, labels=['tvmonitor'] * len(boxes))
+        out.append([Box(tuple(r.centre), tuple(r.size), 'tvmonitor', 0.8, cut=r.cut) for r in lifted if r.ok])
+    return out
+
+
+def _tvs(views, config):
+    fused = FusedMap(config)
+    for message_id, boxes in enumerate(views, 1):
+        fused.update_boxes(message_id, boxes)
+    return fused
+
+
+@pytest.fixture(scope='module')
+def wall_tvs():
+    return _wall_tv_views()
+
+
+def test_two_wall_tvs_seen_in_part_are_two_tvs_not_three(wall_tvs):
+    assert any(b.cut for boxes in wall_tvs for b in boxes) and any(not b.cut for boxes in wall_tvs for b in boxes)
+    for views in (wall_tvs, wall_tvs[::-1]):
+        old = _tvs(views, FusionConfig()).confirmed_objects()
+        # The failure: the slivers of one TV at the image border, next to the gap, are a third TV.
+        assert len(old) == 3 and any(abs(o.position[1]) < 0.3 for o in old), [o.position for o in old]
+        new = _tvs(views, FusionConfig(cut_views=True))
+        tvs = sorted(new.confirmed_objects(), key=lambda o: o.position[1])
+        assert len(tvs) == 2, [o.position for o in tvs]
+        for tv, (centre, _) in zip(tvs, WALL_TVS):
+            assert abs(tv.position[1] - centre[1]) < 0.2, tv.position
+            assert tv.whole_views > 0
+        # Restored, the map goes on as before (the whole views are in the documents).
+        restored = FusedMap.from_documents(new.config, new.state_document(), new.object_documents())
+        assert [o.whole_views for o in restored.objects()] == [o.whole_views for o in new.objects()]
+
+
+def test_a_cut_view_counts_for_an_object_seen_whole_but_does_not_move_it():
+    tv = Box((3.0, 0.0, 1.3), (0.5, 1.0, 0.6), 'tvmonitor', 0.8)
+    part = Box((3.0, 0.4, 1.3), (0.1, 0.2, 0.6), 'tvmonitor', 0.8, cut=True)   # its right end
+    fused = FusedMap(FusionConfig(cut_views=True))
+    fused.update_boxes(1, [tv])
+    fused.update_boxes(2, [part])
+    (obj,) = fused.objects()
+    assert obj.position == tv.centre and obj.size == tv.size and obj.times_seen == 2
+    # Seen apart from it in the same image, it is another object.
+    fused.update_boxes(3, [tv, part])
+    assert len(fused.objects()) == 2
+    # The failure without the rule: the part's centre pulls the TV 0.2 m towards its end.
+    old = FusedMap(FusionConfig())
+    old.update_boxes(1, [tv])
+    old.update_boxes(2, [part])
+    (obj,) = old.objects()
+    assert abs(obj.position[1] - 0.2) < 1e-9
+
+
+def test_an_object_only_ever_seen_in_part_is_mapped_from_its_parts():
+    # A table too large for any one view: its cut views make it and move it.
+    parts = [Box((2.0, y, 0.4), (0.8, 0.6, 0.75), 'diningtable', 0.8, cut=True) for y in (-0.2, 0.0, 0.2)]
+    fused = FusedMap(FusionConfig(cut_views=True))
+    for message_id, part in enumerate(parts, 1):
+        fused.update_boxes(message_id, [part])
+    (obj,) = fused.objects()
+    assert obj.times_seen == 3 and abs(obj.position[1]) < 1e-9 and obj.whole_views == 0
+
+
+def test_cut_views_must_be_a_boolean():
+    from yolo_store.mapping.fusion import FusionConfigError
+    with pytest.raises(FusionConfigError, match='cut_views'):
+        FusionConfig(cut_views='yes')

@@ -23,7 +23,6 @@ from yolo_store.nodes.yolo import boxes_message
 NODE_THRESHOLD = 0.35   # the detector node's confidence_threshold
 
 
-@functools.lru_cache(maxsize=4)
 def tum_pom_arrays(step=1, conf_threshold=0.25, map_frame='map', class_sizes=False, input_size=(416, 320)):
     """One pom_Array (message_id 0) per ``step``-th frame with a ground-truth pose.
 
@@ -31,12 +30,23 @@ def tum_pom_arrays(step=1, conf_threshold=0.25, map_frame='map', class_sizes=Fal
     filter has boxes to drop.  ``class_sizes``: the lifting's size fit (as the node);
     ``input_size``: the detector's network input (width, height).
     """
+    return _tum_lifted(step, conf_threshold, map_frame, class_sizes, input_size)[0]
+
+
+def tum_cut_flags(step=1, conf_threshold=0.25, map_frame='map', class_sizes=False, input_size=(416, 320)):
+    """Per array of ``tum_pom_arrays`` the ``lifting.Lifted.cut`` of each of its msgs (its
+    2D box touched the image border), which the pom_msg does not carry."""
+    return _tum_lifted(step, conf_threshold, map_frame, class_sizes, input_size)[1]
+
+
+@functools.lru_cache(maxsize=4)
+def _tum_lifted(step, conf_threshold, map_frame, class_sizes, input_size):
     folder = shared_data('tum_fr1_desk')
     frames = tum.read_frames(folder)
     trajectory = tum.Trajectory.load(shared_data('tum_fr1_desk', 'groundtruth.txt'))
     detector = Detector(conf_threshold=conf_threshold, input_size=input_size)
     params = lifting.LiftParams(class_sizes=class_sizes)
-    arrays = []
+    arrays, cuts = [], []
     for frame in frames[::step]:
         pose = trajectory.pose_at(frame.stamp)
         if pose is None:
@@ -55,4 +65,5 @@ def tum_pom_arrays(step=1, conf_threshold=0.25, map_frame='map', class_sizes=Fal
         for i, r in zip(seen, together):
             results[i] = r
         arrays.append(build_pom_array(results, boxes, header, map_frame))
-    return tuple(arrays)
+        cuts.append(tuple(r.cut for r in results if r.ok))
+    return tuple(arrays), tuple(cuts)

@@ -107,6 +107,13 @@ class FusionConfig:
     # volume >= this) and never detected in one image with it is that object under a
     # second label, and is hidden (0: never); detected together, they are two objects.
     label_twin_min_overlap: float = 0.5
+    # Cut views (boxes whose 2D box touched the image border, ``Box.cut``): such a box shows
+    # a part of its object, its extent a lower bound and its centre off the object's.  It
+    # joins the object of its class that could contain it (the union of the two no larger
+    # than the class's largest extent, class_sizes) and was not detected apart from it in
+    # the same image, the nearest; once that object was seen whole it adds a detection,
+    # not its position or size.  Unmatched, it is a new object as any box.
+    cut_views: bool = False
 
     def __post_init__(self):
         # Class names in the detector's spelling ("tv" is "tvmonitor"), as the labels are.
@@ -165,6 +172,8 @@ class FusionConfig:
         if both:
             raise FusionConfigError('classes listed both as sphere and cylinder: %s' % ', '.join(sorted(both)))
         self.merge_across_classes = bool(self.merge_across_classes)
+        if not isinstance(self.cut_views, bool):
+            raise FusionConfigError('cut_views must be true or false, got %r' % (self.cut_views,))
         self._groups = {}
         for group in self.confusable_classes:
             for c in group:
@@ -215,6 +224,7 @@ class Box:
     label: str
     confidence: float
     stamp_ns: int = 0
+    cut: bool = False      # its 2D box touched the image border (lifting.Lifted.cut)
 
 
 @dataclass
@@ -234,6 +244,7 @@ class FusedObject:
     seen_with: set = field(default_factory=set)   # ids of objects detected in one image with it
     views: int = 0                 # frames whose cloud showed its place in view and unoccluded ...
     detections: int = 0            # ... and of those, the frames that detected it
+    whole_views: int = 0           # boxes of it not cut by the image border
 
     def __post_init__(self):
         self._elect()
@@ -256,7 +267,7 @@ class FusedObject:
             'first_seen_ns': self.first_seen_ns, 'last_seen_ns': self.last_seen_ns,
             'first_message_id': self.first_message_id, 'last_message_id': self.last_message_id,
             'seen_with': sorted(self.seen_with),
-            'views': self.views, 'detections': self.detections,
+            'views': self.views, 'detections': self.detections, 'whole_views': self.whole_views,
         }
 
     @classmethod
@@ -272,7 +283,8 @@ class FusedObject:
                    first_message_id=int(doc['first_message_id']),
                    last_message_id=int(doc['last_message_id']),
                    seen_with={int(i) for i in doc['seen_with']},
-                   views=int(doc.get('views', 0)), detections=int(doc.get('detections', 0)))
+                   views=int(doc.get('views', 0)), detections=int(doc.get('detections', 0)),
+                   whole_views=int(doc.get('whole_views', 0)))
 
 
 def _stamp_ns(header):
@@ -446,11 +458,14 @@ class FusedMap:
                              % (message_id, self.last_message_id))
         cfg = self.config
         result = UpdateResult(arrays=1)
+        if cfg.cut_views:
+            # The image's whole views first: a cut view is not one of the objects they went to.
+            boxes = sorted(boxes, key=lambda b: bool(b.cut))
         for box in boxes:
             if box.label in cfg.excluded_classes or box.confidence < cfg.confidence_threshold:
                 result.filtered += 1
                 continue
-            kept, gone = self._fuse_box(message_id, box)
+            kept, gone = self._fuse_box(message_id, box, result.changed)
             result.boxes += 1
             result.removed = (result.removed | gone) - {kept}
             result.changed = (result.changed - gone) | {kept}
@@ -519,8 +534,51 @@ class FusedMap:
         d2 = np.einsum('ij,ij->i', d, d)
         return ids[min(range(len(ids)), key=lambda j: (-overlap[j], d2[j], ids[j]))]
 
-    def _fuse_box(self, message_id, box):
-        ids = self._matches(box.centre, box.size, box.label)
+    def _could_contain(self, box, apart):
+        """Ids of the objects of a mergeable class that could be the object a cut box shows
+        a part of: the union of the two boxes no larger than the class's largest extent
+        (an object is at least as large as all that was seen of it), not in ``apart``."""
+        size = size_of(box.label)
+        n = len(self._row_ids)
+        if size is None or n == 0:
+            return []
+        lo = np.minimum(self._centres[:n] - self._sizes[:n] / 2, np.subtract(box.centre, np.divide(box.size, 2)))
+        hi = np.maximum(self._centres[:n] + self._sizes[:n] / 2, np.add(box.centre, np.divide(box.size, 2)))
+        fits = (hi - lo)[:, :2].max(axis=1) <= size.max_extent
+        fits &= self._mergeable_mask(box.label)[self._row_labels[:n]]
+        return sorted(i for i in (self._row_ids[r] for r in np.flatnonzero(fits)) if i not in apart)
+
+    def _fuse_cut(self, message_id, box, apart):
+        """A cut box (``cut_views``): into the object it matches best (by the association
+        rule, else the nearest that could contain it) of those not detected apart from it
+        in this image (``apart``: the ids this image's boxes went to); a count, not a
+        position, once that object was seen whole.  None: no such object."""
+        ids = sorted(set(self._matches(box.centre, box.size, box.label)) - set(apart))
+        ids = ids or self._could_contain(box, apart)
+        if not ids:
+            return None
+        best = self._best_of(box, ids)
+        obj = self._objects[best]
+        if obj.whole_views == 0:       # seen only in part so far: the parts are all there is
+            kept, gone = self._merge([best], box, message_id)
+            return self._chain_merge(kept, gone) if self.config.association == 'overlap' else (kept, gone)
+        obj.votes[box.label] = obj.votes.get(box.label, 0.0) + box.confidence
+        obj.times_seen += 1
+        obj.first_seen_ns = min(obj.first_seen_ns, box.stamp_ns)
+        obj.last_seen_ns = max(obj.last_seen_ns, box.stamp_ns)
+        obj.last_message_id = message_id
+        obj._elect()
+        self._put(obj)
+        return best, set()
+
+    def _fuse_box(self, message_id, box, apart=()):
+        if self.config.cut_views and box.cut:
+            done = self._fuse_cut(message_id, box, apart)
+            if done is not None:
+                return done
+            ids = []          # nothing could contain it but what this image saw apart from it
+        else:
+            ids = self._matches(box.centre, box.size, box.label)
         if self.config.association == 'overlap' and len(ids) > 1:
             # One box is one object: it joins its best match and the matches that are
             # tentative or one object with the best; two established objects apart from
@@ -533,7 +591,8 @@ class FusedMap:
             obj = FusedObject(id=self.next_id, position=tuple(box.centre), size=tuple(box.size),
                               weight=self.config.weight_increment, votes={box.label: box.confidence},
                               times_seen=1, first_seen_ns=box.stamp_ns, last_seen_ns=box.stamp_ns,
-                              first_message_id=message_id, last_message_id=message_id)
+                              first_message_id=message_id, last_message_id=message_id,
+                              whole_views=int(not box.cut))
             self.next_id += 1
             self._put(obj)
             return obj.id, set()
@@ -577,6 +636,7 @@ class FusedMap:
         # The parts were in view in (mostly) the same frames, detected in some of them each.
         merged.views = max(o.views for o in parts)
         merged.detections = min(sum(o.detections for o in parts), merged.views)
+        merged.whole_views = sum(o.whole_views for o in parts) + (box is not None and not box.cut)
         gone = ids - {merged.id}
         for i in gone:
             self._drop(i)

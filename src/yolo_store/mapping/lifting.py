@@ -79,6 +79,7 @@ class Lifted:
     reason: str = None            # set when the box was dropped
     bad_box: bool = False         # dropped because the detector's box itself is unusable
     note: str = None              # set when the box was usable after a correction
+    cut: bool = False             # the 2D box touches the image border: the object is seen in part
 
     @property
     def ok(self):
@@ -507,5 +508,6 @@ def lift_boxes(xyz, boxes, map_from_camera, estimator='cluster', params=LiftPara
         else:
             r = lift_thesis(xyz, box, map_from_camera, params, valid)
         r.note = problem
+        r.cut = box[0] <= 0 or box[1] <= 0 or box[2] >= w or box[3] >= h
         results.append(r)
     return results
