@@ -17,7 +17,7 @@ from std_msgs.msg import Header
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'test'))
 from helpers import shared_data  # noqa: E402
 from yolo_store.mapping import lifting
-from yolo_store import tum  # noqa: E402
+from yolo_store.conversions import tum  # noqa: E402
 from yolo_store.conversions.cloud import arrays_to_cloud, cloud_to_arrays, depth_to_xyz  # noqa: E402
 from yolo_store.detection.detector import Detector  # noqa: E402
 from yolo_store.conversions.image import rgb_to_image  # noqa: E402

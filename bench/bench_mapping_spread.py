@@ -13,18 +13,18 @@ import sys
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'test'))
 from helpers import shared_data  # noqa: E402
 from yolo_store.mapping import lifting
-from yolo_store import mapping_eval  # noqa: E402
+from yolo_store.evaluation import lifting_spread  # noqa: E402
 from yolo_store.detection.detector import Detector  # noqa: E402
 
 LABELS = {'keyboard', 'tvmonitor', 'laptop', 'cup', 'mouse', 'chair', 'book'}
 
 
 def main(step=1):
-    obs = mapping_eval.observe_sequence(shared_data('tum_fr1_desk'), Detector(conf_threshold=0.35),
+    obs = lifting_spread.observe_sequence(shared_data('tum_fr1_desk'), Detector(conf_threshold=0.35),
                                         step=step, labels=LABELS)
-    groups = mapping_eval.group_objects(obs, min_count=10)
+    groups = lifting_spread.group_objects(obs, min_count=10)
     seen = {}
-    for label, n, row in mapping_eval.spread_table(obs, groups):
+    for label, n, row in lifting_spread.spread_table(obs, groups):
         seen[label] = seen.get(label, 0) + 1
         name = '%s_%d' % (label, seen[label])
         print('mapping_spread_frames_%s: %d' % (name, n))
@@ -33,7 +33,7 @@ def main(step=1):
             print('mapping_spread_cm_%s_%s: %.1f' % (name, e, common * 100))
             print('mapping_spread_cm_%s_%s_own: %.1f' % (name, e, own * 100))
             print('mapping_spread_detections_%s_%s_own: %d' % (name, e, count))
-    for label, frac in mapping_eval.lifted_fraction(obs).items():
+    for label, frac in lifting_spread.lifted_fraction(obs).items():
         for e in lifting.ESTIMATORS:
             print('mapping_lifted_pct_%s_%s: %.0f' % (label.replace(' ', '_'), e, frac[e] * 100))
 

@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'src'))
-from yolo_store import tum  # noqa: E402
+from yolo_store.conversions import tum  # noqa: E402
 from yolo_store.evaluation.map_quality import load_entries  # noqa: E402
 from yolo_store.conversions.transforms import pose_to_matrix  # noqa: E402
 
