@@ -79,12 +79,22 @@ def test_document_layout_follows_mongodb_store(store):
     assert meta['timestamp'] == 1700000000 * 10 ** 9 + 250
 
 
-def test_name_is_left_out_when_unset_and_unstamped_arrays_have_no_published_at(store):
+def test_name_is_left_out_when_unset_and_unstamped_arrays_are_published_at_zero(store):
+    # mongodb_store's message_store_node takes published_at and timestamp from
+    # header.stamp whenever the message has one, also a zero stamp.
     message_id = store.insert(make_array(0, stamp=(0, 0)))
     meta = store.find_by_id(message_id)['_meta']
-    assert 'name' not in meta and 'published_at' not in meta
-    inserted_ns = (meta['inserted_at'] - datetime.datetime(1970, 1, 1)).total_seconds() * 1e9
-    assert abs(meta['timestamp'] - inserted_ns) < 2e6
+    assert 'name' not in meta
+    assert meta['published_at'] == datetime.datetime(1970, 1, 1) and meta['timestamp'] == 0
+
+
+def test_inserted_at_comes_from_the_clock(server):
+    store = ArrayHistory(server.uri, collection=uuid.uuid4().hex, clock=lambda: 1234.5)
+    try:
+        meta = store.find_by_id(store.insert(make_array(1)))['_meta']
+        assert meta['inserted_at'] == datetime.datetime(1970, 1, 1, 0, 20, 34, 500000)
+    finally:
+        store.close()
 
 
 def test_round_trip_is_equal_field_by_field(store):
@@ -172,8 +182,8 @@ def test_unreadable_and_foreign_documents_are_skipped_with_a_warning(store, capl
     assert 'msgs: expected a list' in text
     assert 'field "label" missing' in text
     assert 'does not fit yolo_store/pom_Array' in text
-    assert "stored_type 'std_msgs/String'" in text
-    assert 'stored_type None' in text
+    # Documents that are not yolo_store's own pom_Arrays are not read at all.
+    assert "std_msgs/String" not in text and 'stored_type None' not in text
     with pytest.raises(StoreDocumentError):
         to_message(bad_msgs)
 
@@ -256,7 +266,7 @@ def test_a_collection_with_duplicate_ids_is_used_with_a_warning(server, caplog):
     s = ArrayHistory(server.uri, collection=name)
     with caplog.at_level(logging.WARNING, logger='yolo_store.storage.history'):
         assert s.max_index() == 3
-    assert 'could not create index message_id_unique' in caplog.text
+    assert 'could not create the partial unique index message_id_yolo_store_unique' in caplog.text
     assert s.insert(make_array(1, seed=4)) == 4
     assert [d['message_id'] for d in s.iter_all()] == [3, 3, 4]
     s.close()

@@ -78,7 +78,8 @@ class DatabaseNode:
         # bounded: every server round trip waits at most server_timeout_s, no driver retries
         # (the spool is the retry).
         self.store = store_lib.ArrayHistory(client_uri, database, collection, timeout_s=self.timeout_s,
-                                            logger=_RospyLogger(), bounded=True)
+                                            logger=_RospyLogger(), bounded=True,
+                                            clock=lambda: rospy.get_rostime().to_sec())  # _meta.inserted_at as mongodb_store
         self.lock = threading.Lock()
         self.wake = threading.Event()
         self._producers = {}  # callerid -> (connection header, producer key)
@@ -236,7 +237,7 @@ class DatabaseNode:
         producer, stamp, frame_id and boxes, so that a retry is recognised by it."""
         try:
             store_lib.validate_array(msg)
-            doc = store_lib.to_document(msg, inserted_by=caller or self.node_name, name=self.name)
+            doc = self.store.document(msg, inserted_by=caller or self.node_name, name=self.name)
             keyed = store_lib.retry_key_id(doc, producer) if producer else None
             if keyed is not None:
                 doc['_id'] = keyed

@@ -41,7 +41,19 @@ log = logging.getLogger(__name__)
 
 STORED_TYPE = pom_Array._type
 STORED_CLASS = pom_Array.__module__ + '.' + pom_Array.__name__
-MESSAGE_ID_INDEX = 'message_id_unique'
+# yolo_store's own documents carry this _meta field (True): the unique message_id index
+# is partial on it and every read of the history filters on it, so documents others
+# write into the shared collection (mongodb_store's MessageStoreProxy: another message
+# type with a message_id field, or a pom_Array with message_id 0 or any other id) neither
+# collide with the history's ids nor are read as part of it.
+OWN_MARKER = 'yolo_store_history'
+OWN_FILTER = {'_meta.stored_type': STORED_TYPE, '_meta.' + OWN_MARKER: True}
+MESSAGE_ID_INDEX = 'message_id_yolo_store_unique'
+# The previous version's index: unique (sparse) on message_id for every document of the
+# collection, which made a second foreign document with a message_id (e.g. two
+# MessageStoreProxy pom_Arrays with message_id 0) fail with E11000.  ensure() replaces it.
+LEGACY_MESSAGE_ID_INDEX = 'message_id_unique'
+FALLBACK_MESSAGE_ID_INDEX = 'message_id_1'
 INSERTED_AT_INDEX = '_meta.inserted_at_1'
 COUNTER_COLLECTION = 'yolo_store_counters'
 # The server refuses larger documents (as mongod does).
@@ -174,24 +186,39 @@ def _utc(seconds):
     return datetime.datetime.fromtimestamp(seconds, datetime.timezone.utc).replace(tzinfo=None)
 
 
+def wall_clock():
+    return datetime.datetime.now(datetime.timezone.utc).timestamp()
+
+
+def own_query(query=None):
+    """``query`` restricted to yolo_store's own pom_Array documents (``OWN_FILTER``)."""
+    return dict(query or {}, **OWN_FILTER)
+
+
+def mark_own(doc):
+    """Mark a document (a copy of its ``_meta``) as one of yolo_store's own."""
+    doc['_meta'] = dict(doc.get('_meta') or {}, **{OWN_MARKER: True})
+    return doc
+
+
 def to_document(msg, inserted_by='', name='', inserted_at=None, message_id=None):
     """``pom_Array`` → mongodb_store document (with a client-side ``_id``).
 
-    ``inserted_at`` is seconds since the epoch (default: now); ``message_id`` overrides
-    the message's own id.  Datetimes are naive UTC, as mongodb_store stores them.
+    ``inserted_at`` is seconds since the epoch (default: the wall clock; the database
+    node passes ROS time, as mongodb_store's message_store_node does); ``message_id``
+    overrides the message's own id.  Datetimes are naive UTC, as mongodb_store stores
+    them.  ``published_at`` and ``timestamp`` come from ``header.stamp`` as in
+    message_store_node, also when it is zero (then 1970-01-01 and 0).
     """
     doc = message_to_dict(msg)
     if message_id is not None:
         doc['message_id'] = int(message_id)
-    now = inserted_at if inserted_at is not None else datetime.datetime.now(datetime.timezone.utc).timestamp()
+    now = inserted_at if inserted_at is not None else wall_clock()
     stamp = msg.header.stamp
     meta = {'stored_type': STORED_TYPE, 'stored_class': STORED_CLASS,
-            'inserted_at': _utc(now), 'inserted_by': inserted_by or ''}
-    if not stamp.is_zero():
-        meta['published_at'] = _utc(stamp.to_sec())
-        meta['timestamp'] = int(stamp.to_nsec())
-    else:
-        meta['timestamp'] = int(round(now * 1e9))
+            'inserted_at': _utc(now), 'inserted_by': inserted_by or '',
+            'published_at': _utc(stamp.to_sec()), 'timestamp': int(stamp.to_nsec()),
+            OWN_MARKER: True}
     if name:
         meta['name'] = name
     doc['_meta'] = meta
@@ -266,13 +293,14 @@ class ArrayHistory:
     """pom_Array history in one collection of a MongoDB-protocol server.
 
     Writes are acknowledged with ``j=True`` (journaled).  Ids are unique through a
-    unique (sparse, so other message types in a shared mongodb_store collection are
-    unaffected) index on ``message_id``; the highest id is kept in one counter document
-    in ``yolo_store_counters``.
+    unique index on ``message_id`` that is partial on ``OWN_FILTER``, so the other
+    documents of a shared mongodb_store collection are unaffected; the highest id is
+    kept in one counter document in ``yolo_store_counters``.  ``clock`` (seconds since
+    the epoch) gives ``_meta.inserted_at`` of the documents made by ``document``/``insert``.
     """
 
     def __init__(self, uri, database='message_store', collection='message_store', client=None,
-                 timeout_s=5.0, logger=None, bounded=False):
+                 timeout_s=5.0, logger=None, bounded=False, clock=None):
         """``bounded``: every server round trip (server selection, connecting, waiting for a
         pooled connection, each reply) waits at most ``timeout_s`` and the driver does not
         retry it, so a hung server is reported within ``timeout_s`` (for callers that
@@ -280,6 +308,7 @@ class ArrayHistory:
         take up to max(timeout_s, 10 s) and one retry."""
         self.uri = uri
         self.log = logger or log
+        self.clock = clock or wall_clock
         self._own_client = client is None
         if client is None:
             ms = int(timeout_s * 1000)
@@ -309,19 +338,32 @@ class ArrayHistory:
         """Create the indexes and the counter document once (idempotent, race-safe)."""
         if self._ready:
             return
-        for keys, options in (([('message_id', pymongo.ASCENDING)],
-                               {'name': MESSAGE_ID_INDEX, 'unique': True, 'sparse': True}),
-                              ([('_meta.inserted_at', pymongo.ASCENDING)], {'name': INSERTED_AT_INDEX})):
+        counter_missing = self.counters.find_one({'_id': self.counter_id}) is None
+        indexes = self.collection.index_information()
+        legacy = LEGACY_MESSAGE_ID_INDEX in indexes
+        if legacy or counter_missing:
+            self._adopt_unmarked()
+        self._ensure_message_id_index(indexes)
+        if legacy:
+            # Only now that the partial index (or the fallback) is in place: uniqueness
+            # of yolo_store's ids never lapses during the migration.
             try:
-                self.collection.create_index(keys, **options)
+                self.collection.drop_index(LEGACY_MESSAGE_ID_INDEX)
+                self.log.warning('replaced the unique index %s on %s (all documents) by %s (yolo_store\'s '
+                                 'own pom_Arrays only)', LEGACY_MESSAGE_ID_INDEX, self.collection.full_name,
+                                 MESSAGE_ID_INDEX)
             except pymongo.errors.OperationFailure as e:
                 if isinstance(e, CONNECTION_ERRORS):
                     raise
-                # A collection written by others (duplicate ids, an index of the same
-                # name with other options): keep working; new ids still come from the counter.
-                self.log.warning('could not create index %s on %s: %s; ids assigned from now on stay '
-                                 'unique through the counter only', options['name'],
-                                 self.collection.full_name, str(e)[:300])
+                if getattr(e, 'code', None) != 27:   # IndexNotFound: another client dropped it
+                    raise
+        try:
+            self.collection.create_index([('_meta.inserted_at', pymongo.ASCENDING)], name=INSERTED_AT_INDEX)
+        except pymongo.errors.OperationFailure as e:
+            if isinstance(e, CONNECTION_ERRORS):
+                raise
+            self.log.warning('could not create index %s on %s: %s', INSERTED_AT_INDEX,
+                             self.collection.full_name, str(e)[:300])
         if self.counters.find_one({'_id': self.counter_id}) is None:
             # A collection written without a counter (e.g. restored from a dump): find its
             # highest id once.  Afterwards the counter is kept current on every insert.
@@ -336,16 +378,62 @@ class ArrayHistory:
         self._warn_out_of_range_ids()
         self._ready = True
 
+    def _adopt_unmarked(self):
+        """Mark the pom_Arrays of a collection written by the previous version (no
+        ``OWN_MARKER``; ids > 0, unique under its index) as yolo_store's own.  Runs where
+        the previous version's index is still there or there is no counter yet (a fresh
+        collection, or one restored from a dump): one unindexed pass, once."""
+        result = self.collection.update_many(
+            {'_meta.stored_type': STORED_TYPE, '_meta.' + OWN_MARKER: {'$exists': False},
+             'message_id': {'$gt': 0, '$lte': MAX_MESSAGE_ID}},
+            {'$set': {'_meta.' + OWN_MARKER: True}})
+        if result.modified_count:
+            self.log.warning('%s: marked %d pom_Array documents of an earlier version as yolo_store\'s '
+                             'own (_meta.%s)', self.collection.full_name, result.modified_count, OWN_MARKER)
+
+    def _ensure_message_id_index(self, indexes):
+        """The unique index on message_id, partial on ``OWN_FILTER``.  Where the server
+        refuses partial indexes, or ignores the filter, a plain (not unique) index instead
+        and a warning: ids then stay unique through the counter only."""
+        info = indexes.get(MESSAGE_ID_INDEX)
+        if info is not None and info.get('partialFilterExpression'):
+            return
+        problem = None
+        try:
+            self.collection.create_index([('message_id', pymongo.ASCENDING)], name=MESSAGE_ID_INDEX, unique=True,
+                                         partialFilterExpression=OWN_FILTER)
+            made = self.collection.index_information().get(MESSAGE_ID_INDEX, {})
+            if made.get('partialFilterExpression'):
+                return
+            # A server that ignores the filter made a unique index on every document,
+            # the collision this index must not cause: take it back.
+            self.collection.drop_index(MESSAGE_ID_INDEX)
+            problem = 'the server ignored partialFilterExpression'
+        except pymongo.errors.OperationFailure as e:
+            if isinstance(e, CONNECTION_ERRORS):
+                raise
+            problem = str(e)[:300]
+        self.log.warning('could not create the partial unique index %s on %s (%s): ids assigned from now on '
+                         'stay unique through the counter only', MESSAGE_ID_INDEX,
+                         self.collection.full_name, problem)
+        try:
+            self.collection.create_index([('message_id', pymongo.ASCENDING)], name=FALLBACK_MESSAGE_ID_INDEX)
+        except pymongo.errors.OperationFailure as e:
+            if isinstance(e, CONNECTION_ERRORS):
+                raise
+            self.log.warning('could not create index %s on %s: %s', FALLBACK_MESSAGE_ID_INDEX,
+                             self.collection.full_name, str(e)[:300])
+
     def _highest_stored_id(self):
         """Highest id in range by one sorted query (only where there is no usable counter)."""
-        top = self.collection.find_one({'message_id': {'$gt': INT32_MIN - 1, '$lte': MAX_MESSAGE_ID}},
+        top = self.collection.find_one(own_query({'message_id': {'$gt': INT32_MIN - 1, '$lte': MAX_MESSAGE_ID}}),
                                        {'message_id': 1}, sort=[('message_id', pymongo.DESCENDING)])
         return max(top['message_id'], 0) if top and isinstance(top.get('message_id'), int) else 0
 
     def _warn_out_of_range_ids(self):
         """Warn about documents with ids above MAX_MESSAGE_ID (an indexed range, normally empty)."""
         ids = [d.get('message_id') for d in self.collection.find(
-            {'message_id': {'$gt': MAX_MESSAGE_ID}}, {'message_id': 1}).limit(10)]
+            own_query({'message_id': {'$gt': MAX_MESSAGE_ID}}), {'message_id': 1}).limit(10)]
         if ids:
             self.log.warning('%s has documents with message_id above %d (%s%s; written by an older version?): '
                              'message_id is int32, they are not counted as the highest id and not read',
@@ -370,7 +458,7 @@ class ArrayHistory:
         # An insert whose counter update did not happen (crash in between) is found by
         # this range query, normally empty and always bounded by the index.
         above = [d['message_id'] for d in self.collection.find(
-            {'message_id': {'$gt': top, '$lte': MAX_MESSAGE_ID}}, {'message_id': 1})
+            own_query({'message_id': {'$gt': top, '$lte': MAX_MESSAGE_ID}}), {'message_id': 1})
             if isinstance(d.get('message_id'), int)]
         if above:
             top = max(above)
@@ -382,9 +470,14 @@ class ArrayHistory:
 
     def find_by_id(self, message_id, projection=None):
         self.ensure()
-        return self.collection.find_one({'message_id': int(message_id)}, projection)
+        return self.collection.find_one(own_query({'message_id': int(message_id)}), projection)
 
     # -- writes ---------------------------------------------------------------------
+    def document(self, msg, inserted_by='', name='', message_id=None):
+        """``to_document`` with ``inserted_at`` from this history's clock."""
+        return to_document(msg, inserted_by=inserted_by, name=name, inserted_at=self.clock(),
+                           message_id=message_id)
+
     def insert(self, array_msg_or_doc, inserted_by='', name='', message_id=None, reassign=True):
         """Store one pom_Array (message or document from ``to_document``); return its id.
 
@@ -396,13 +489,13 @@ class ArrayHistory:
         """
         self.ensure()
         if isinstance(array_msg_or_doc, dict):
-            doc = dict(array_msg_or_doc)
+            doc = mark_own(dict(array_msg_or_doc))   # e.g. spooled by an earlier version
             doc.setdefault('_id', bson.ObjectId())
             if message_id is not None:
                 doc['message_id'] = int(message_id)
         else:
             validate_array(array_msg_or_doc)
-            doc = to_document(array_msg_or_doc, inserted_by=inserted_by, name=name, message_id=message_id)
+            doc = self.document(array_msg_or_doc, inserted_by=inserted_by, name=name, message_id=message_id)
         check_document_size(doc)
         wanted = doc.get('message_id', 0)
         if isinstance(wanted, int):
@@ -439,6 +532,7 @@ class ArrayHistory:
         self.ensure()
         if not docs:
             return 0
+        docs = [mark_own(dict(d)) for d in docs]
         for d in docs:
             check_message_id(d['message_id'])
         self.collection.insert_many(docs, ordered=True)
@@ -460,7 +554,7 @@ class ArrayHistory:
         width = max(1, int(batch_size))
         while lo < top:
             hi = min(lo + width, top)
-            cursor = self.collection.find({'message_id': {'$gt': lo, '$lte': hi}},
+            cursor = self.collection.find(own_query({'message_id': {'$gt': lo, '$lte': hi}}),
                                           sort=[('message_id', pymongo.ASCENDING)],
                                           batch_size=max(width, 100))
             found = 0
