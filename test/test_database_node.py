@@ -237,3 +237,37 @@ def test_mongo_server_node_serves_the_environment_dir_restarts_and_stops(start_n
     wait_for(lambda: not os.path.exists('/proc/%d' % restarted) or
              open('/proc/%d/stat' % restarted).read().split()[2] == 'Z', 20, what='the server stopped')
     assert 'stopping the server (SIGTERM)' in node.log()
+
+
+def test_inserted_at_is_ros_time_under_use_sim_time(start_node, rospy_node, mongo_server, tmp_path):
+    """mongodb_store's message_store_node stamps _meta.inserted_at with rospy.get_rostime():
+    under use_sim_time that is the /clock time, not the wall clock."""
+    import threading
+    from rosgraph_msgs.msg import Clock
+    sim = genpy.Time(1000, 500000000)
+    clock = rospy_node.Publisher('/clock', Clock, queue_size=1, latch=True)
+    stop = threading.Event()
+
+    def tick():   # a steady /clock, as a bag player or a simulator publishes it
+        while not stop.is_set():
+            clock.publish(Clock(clock=sim))
+            stop.wait(0.05)
+
+    ticker = threading.Thread(target=tick, daemon=True)
+    rospy_node.set_param('/use_sim_time', True)
+    ticker.start()
+    try:
+        _, store, _ = start_database(start_node, rospy_node, mongo_server, tmp_path, '/test_db_sim')
+        reply = store(make_array('cup', seed=1))
+        assert reply.success, reply.message
+    finally:
+        stop.set()
+        ticker.join(5)
+        rospy_node.delete_param('/use_sim_time')
+    db = ArrayHistory(mongo_server.uri)
+    try:
+        meta = db.find_by_id(reply.message_id)['_meta']
+    finally:
+        db.close()
+    assert meta['inserted_at'] == datetime.datetime(1970, 1, 1, 0, 16, 40, 500000)
+    assert meta['yolo_store_history'] is True
