@@ -169,7 +169,7 @@ def test_a_delete_asked_during_a_save_runs_after_it_and_stays_deleted(stores):
     store.go_on.set()
     updater.join(20)
     m.update_once()                        # the update thread runs it before its next update
-    assert command.wait(5) == (True, 1, 'object %d moved to objects_trash' % victim)
+    assert command.wait(5) == (True, 1, 'object %d moved to objects_Trash' % victim)
     state, ids = stored_object_ids(stores.uri)
     assert victim not in ids and len(ids) == len(PLACES) - 1 == state['object_count']
     # The stored map is usable as it is (no "interrupted save" rebuild at the next start).

@@ -173,13 +173,13 @@ def test_removed_object_leaves_the_map_occluded_one_stays(start_node, rospy_node
         assert db.message_store.count_documents({}) == 14   # the raw history stays
         # The trash records when it left; a map rebuilt from the history (no clouds, so no
         # evidence) lets it leave at the same message again.
-        (entry,) = db.objects_trash.find({'reason': 'seen_empty'})
+        (entry,) = db.objects_Trash.find({'reason': 'seen_empty'})
         assert entry['object_id'] == cup_id and 6 < entry['through_message_id'] <= 14
         the_map = rebuilt_map_node(start_node, rospy_node, mongo_server, scene, the_map)
         assert labels(ns) == ['bottle', 'vase']
         every = rospy.ServiceProxy(ns + '/object_map/get_objects', GetObjects)(include_removed=True).objects
         assert [(o.label, o.removed) for o in every if o.label == 'cup'] == [('cup', True)]
-        assert db.objects_trash.count_documents({}) == 1   # a replay records nothing new
+        assert db.objects_Trash.count_documents({}) == 1   # a replay records nothing new
     finally:
         scene.close()
 
@@ -229,22 +229,22 @@ def test_query_delete_and_clear_services(start_node, rospy_node, mongo_server, t
         assert out.returncode == 0, out.stderr
         table = out.stdout.splitlines()
         assert table[0].split()[:2] == ['id', 'label'] and table[2].split()[1] == 'cup'
-        # Delete one object, then clear: both go to objects_trash.
+        # Delete one object, then clear: both go to objects_Trash.
         db = pymongo.MongoClient(mongo_server.uri)['message_store']
         vase = [o.id for o in objects(ns) if o.label == 'vase'][0]
         delete = rospy.ServiceProxy(ns + '/object_map/delete_object', DeleteObject)
         assert delete(vase).success and labels(ns) == ['bottle', 'cup']
         r = delete(vase)
         assert not r.success and 'no object with id %d' % vase in r.message
-        assert db.objects_trash.count_documents({'object_id': vase}) == 1
+        assert db.objects_Trash.count_documents({'object_id': vase}) == 1
         # A map rebuilt from the history (rebuild: true, or other fusion parameters) keeps
         # the vase deleted: it leaves at the message it was deleted after.
         the_map = rebuilt_map_node(start_node, rospy_node, mongo_server, scene, the_map)
         assert labels(ns) == ['bottle', 'cup']
         r = rospy.ServiceProxy(ns + '/object_map/clear_map', ClearMap)()
         assert r.success and r.removed == 2 and objects(ns) == []
-        assert db.objects_trash.count_documents({}) == 3 and db.objects.count_documents({'kind': 'object'}) == 0
-        assert {d['through_message_id'] for d in db.objects_trash.find()} == {3}
+        assert db.objects_Trash.count_documents({}) == 3 and db.objects.count_documents({'kind': 'object'}) == 0
+        assert {d['through_message_id'] for d in db.objects_Trash.find()} == {3}
         the_map = rebuilt_map_node(start_node, rospy_node, mongo_server, scene, the_map)
         assert objects(ns) == [] and db.objects.count_documents({'kind': 'object'}) == 0
         # What the camera sees after the clear is mapped again.

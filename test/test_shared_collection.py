@@ -173,3 +173,113 @@ def test_without_partial_indexes_a_plain_index_and_a_warning(mongo_server, monke
     finally:
         history.close()
         raw.database.client.close()
+
+
+# ---------------------------------------------------------------- the objects collection
+
+def mongodb_store_decode(entry):
+    """A stored document → ROS message the way message_store_node's query_messages_ros_srv
+    does it: the class named by ``_meta.stored_class`` (util.load_class), filled by
+    util.fill_message (every slot present in the document: sub-documents into the nested
+    message or time, lists of messages item by item, anything else set as it is), then
+    serialised for the reply (util.serialise_message) and read back by the proxy."""
+    import importlib
+    import io
+    module, _, name = entry['_meta']['stored_class'].rpartition('.')
+    cls = getattr(importlib.import_module(module), name)
+
+    def fill(message, document):
+        for slot, slot_type in zip(message.__slots__, getattr(message, '_slot_types', [''] * len(message.__slots__))):
+            if slot not in document:
+                continue
+            value = document[slot]
+            if isinstance(value, dict):
+                fill(getattr(message, slot), value)
+            elif isinstance(value, list) and '/' in slot_type:
+                item_cls = genpy.message.get_message_class(slot_type[:-2])
+                items = []
+                for v in value:
+                    items.append(item_cls())
+                    fill(items[-1], v)
+                setattr(message, slot, items)
+            else:
+                setattr(message, slot, value)
+
+    message = cls()
+    fill(message, entry)
+    buf = io.BytesIO()
+    message.serialize(buf)
+    return cls().deserialize(buf.getvalue())
+
+
+def fused_map(uri, objects=None, arrays=4):
+    history = ArrayHistory(uri)
+    for s in range(1, arrays + 1):
+        history.insert(cups(s))
+        history.insert(cups(s, x=2.0))
+    history.close()
+    m = ObjectMap(FusionConfig(min_times_seen=1), ArrayHistory(uri), objects or ObjectStore(uri))
+    assert m.restore(threading.Event())
+    m.update_once()
+    return m
+
+
+def test_object_documents_decode_as_map_objects_the_mongodb_store_way(mongo_server):
+    from yolo_store.msg import MapObject
+    objects = ObjectStore(mongo_server.uri, clock=lambda: 2000.25, inserted_by='/object_map')
+    m = fused_map(mongo_server.uri, objects)
+    raw = pymongo.MongoClient(mongo_server.uri).message_store.objects
+    try:
+        entries = list(raw.find({'_meta.stored_type': 'yolo_store/MapObject'}).sort('_id'))
+        assert len(entries) == 2 and raw.count_documents({}) == 3     # and the state document
+        assert raw.find_one({'_id': 'map_state'}).get('_meta') is None
+        for entry, obj in zip(entries, sorted(m.fused.objects(), key=lambda o: o.id)):
+            msg = mongodb_store_decode(entry)
+            assert isinstance(msg, MapObject)
+            assert (msg.id, msg.label, msg.shape, msg.times_seen, msg.removed) == (obj.id, 'cup', m.fused.shape_of(obj), 4, False)
+            assert (msg.position.x, msg.position.y, msg.position.z) == pytest.approx(obj.position)
+            assert (msg.size.x, msg.size.y, msg.size.z) == pytest.approx(obj.size)
+            assert msg.label_share == pytest.approx(obj.label_share) and msg.weight == pytest.approx(obj.weight)
+            assert msg.first_seen == genpy.Time(1700000001, 0) and msg.last_seen == genpy.Time(1700000004, 0)
+            assert 0 < msg.belief <= 1
+            meta = entry['_meta']
+            assert meta['stored_class'] == 'yolo_store.msg._MapObject.MapObject'
+            assert meta['inserted_by'] == '/object_map'
+            assert meta['inserted_at'] == datetime.datetime(1970, 1, 1, 0, 33, 20, 250000)
+            assert entry['votes'] and 'seen_with' in entry        # yolo_store's own fields stay
+        # An object that left the map on evidence decodes with removed set.
+        doc = dict(m.fused.object_document(entries[0]['_id']), belief=0.05)
+        objects.mark_removed(doc, removed_at=5.0, belief=0.05, through_message_id=4)
+        gone = mongodb_store_decode(raw.find_one({'_id': entries[0]['_id']}))
+        assert gone.removed and gone.belief == pytest.approx(0.05)
+    finally:
+        m.history.close()
+        objects.close()
+        raw.database.client.close()
+
+
+def test_a_map_saved_by_the_previous_version_is_restored_and_its_trash_moved(mongo_server):
+    m = fused_map(mongo_server.uri)
+    m.history.close()
+    m.object_store.close()
+    client = pymongo.MongoClient(mongo_server.uri)
+    db = client.message_store
+    try:
+        # What the previous version wrote: no _meta and MapObject fields, trash in objects_trash.
+        db.objects.update_many({'kind': 'object'}, {'$unset': {'_meta': 1, 'id': 1, 'first_seen': 1,
+                                                               'last_seen': 1, 'removed': 1}})
+        db.objects_trash.insert_one({'_id': '9@1.000000', 'object_id': 9, 'label': 'vase', 'reason': 'delete_object',
+                                     'position': {'x': 5.0, 'y': 5.0, 'z': 0.5}, 'size': {'x': 0.1, 'y': 0.1, 'z': 0.2},
+                                     'deleted_at': 1.0, 'through_message_id': 2})
+        again = ObjectMap(FusionConfig(min_times_seen=1), ArrayHistory(mongo_server.uri), ObjectStore(mongo_server.uri))
+        assert again.restore(threading.Event())
+        assert again.ready and len(again.fused) == 2           # restored, not rebuilt
+        entries = list(db.objects.find({'kind': 'object'}))
+        assert [mongodb_store_decode(e).times_seen for e in entries] == [4, 4]
+        again.update_once()
+        assert 'objects_trash' not in db.list_collection_names()
+        assert [d['object_id'] for d in db.objects_Trash.find()] == [9]
+        again.history.close()
+        again.object_store.close()
+    finally:
+        client.close()

@@ -277,7 +277,7 @@ def test_trash_entries_say_when_objects_left_and_replay_once_each(server):
     fused = FusedMap()
     fused.update_boxes(1, [])
     docs = [{'object_id': i, 'label': 'cup', 'position': {'x': i, 'y': 0, 'z': 0},
-             'size': {'x': 0.1, 'y': 0.1, 'z': 0.1}} for i in (1, 2, 3)]
+             'size': {'x': 0.1, 'y': 0.1, 'z': 0.1}, 'first_seen_ns': 0, 'last_seen_ns': 0} for i in (1, 2, 3)]
     maps.save(fused.state_document(), docs)
     assert maps.move_to_trash([2], reason='delete_object', through_message_id=7) == 1
     maps.mark_removed(docs[0], removed_at=12.5, belief=0.05, through_message_id=4)

@@ -26,7 +26,7 @@ from yolo_store.conversions.cloud import CloudError, cloud_to_arrays
 from yolo_store.detection.labels import canonical_label, read_names
 from yolo_store.detection.models import resolve_model_file
 from yolo_store.mapping.fusion import FusionConfig, FusionConfigError
-from yolo_store.storage.object_store import ObjectStore
+from yolo_store.storage.object_store import TRASH_SUFFIX, ObjectStore
 from yolo_store.mapping.markers import MarkerBuilder
 from yolo_store.storage.mongo_uri import mask_uri, ros_client_uri
 from yolo_store.msg import MapObject, StageTiming, pom_Array
@@ -117,14 +117,15 @@ class ObjectMapNode:
 
         self.map = ObjectMap(
             config, ArrayHistory(client_uri, database, collection, logger=_RosLog(once=True)),
-            ObjectStore(client_uri, database, objects_collection), tracker=tracker,
+            ObjectStore(client_uri, database, objects_collection, inserted_by=rospy.get_name(),
+                        clock=lambda: rospy.get_rostime().to_sec()), tracker=tracker,   # _meta as mongodb_store
             frames=FrameBuffer(int(p('frame_buffer', 60)), float(p('frame_buffer_s', 5.0))),
             persist=bool(p('persist', True)), rebuild=bool(p('rebuild', False)),
             max_arrays_per_update=int(p('max_arrays_per_update', 2000)), retry_s=self.retry_s,
             # Services (not markers) also answer with objects seen fewer than min_times_seen times.
             include_unconfirmed=bool(p('include_unconfirmed', False)),
             known_labels=self._known_labels(p('names', 'coco.names')),
-            trash_name=objects_collection + '_trash', log=_RosLog())
+            trash_name=objects_collection + TRASH_SUFFIX, log=_RosLog())
         self.markers = MarkerBuilder(self.map_frame, config.shape_scale,
                                      alpha=float(p('marker_alpha', 0.6)),
                                      text_height=float(p('text_height', 0.06)))

@@ -19,28 +19,114 @@ left the map on evidence (``kind: removed`` in the collection) are also recorded
 the map had fused when the object left, so a map rebuilt from the history lets the same
 objects leave at the same point (``load_forgotten``).
 """
+import datetime
 import time
 
 import pymongo
+import pymongo.errors
 from pymongo import DeleteOne, ReplaceOne, UpdateOne
 
+from yolo_store.msg import MapObject
+
 STATE_ID = 'map_state'
+STORED_TYPE = MapObject._type                                   # yolo_store/MapObject
+STORED_CLASS = MapObject.__module__ + '.' + MapObject.__name__  # yolo_store.msg._MapObject.MapObject
+# mongodb_store's message_store_node keeps deleted messages in <collection>_Trash.
+TRASH_SUFFIX = '_Trash'
+OLD_TRASH_SUFFIX = '_trash'    # the previous version's name, renamed on first use
+NAMESPACE_NOT_FOUND, NAMESPACE_EXISTS = 26, 48
+
+
+def _time(ns):
+    ns = int(ns)
+    return {'secs': ns // 1000000000, 'nsecs': ns % 1000000000}
+
+
+def _utc(seconds):
+    return datetime.datetime.fromtimestamp(seconds, datetime.timezone.utc).replace(tzinfo=None)
+
+
+def message_fields(doc, removed):
+    """The MapObject fields an object document lacks (``id``, ``belief``, ``first_seen``,
+    ``last_seen``, ``removed``), from its own fields.  ``label``, ``label_share``,
+    ``position``/``size`` (``{x, y, z}``), ``shape``, ``weight`` and ``times_seen`` are
+    already there under the message's names and types."""
+    return {'id': int(doc['object_id']), 'belief': float(doc.get('belief', 1.0)),
+            'first_seen': _time(doc['first_seen_ns']), 'last_seen': _time(doc['last_seen_ns']),
+            'removed': bool(removed)}
 
 
 class ObjectStore:
     def __init__(self, uri, database='message_store', collection='objects', client=None,
-                 timeout_ms=5000):
+                 timeout_ms=5000, clock=None, inserted_by=''):
+        """``clock`` (seconds since the epoch; default the wall clock, the map node passes
+        ROS time) and ``inserted_by`` go into the ``_meta`` of the object documents."""
         self.client = client or pymongo.MongoClient(uri, serverSelectionTimeoutMS=timeout_ms,
                                                     connectTimeoutMS=timeout_ms)
         self.db = self.client[database]
         self.collection = self.db[collection]
-        self.trash = self.db[collection + '_trash']
+        self.trash = self.db[collection + TRASH_SUFFIX]
+        self.old_trash = self.db[collection + OLD_TRASH_SUFFIX]
+        self.clock = clock or time.time
+        self.inserted_by = inserted_by
         self.documents_read = 0
         self._indexed = False
+        self._trash_adopted = False
+
+    def meta(self):
+        return {'stored_type': STORED_TYPE, 'stored_class': STORED_CLASS,
+                'inserted_at': _utc(self.clock()), 'inserted_by': self.inserted_by}
+
+    def as_message_document(self, doc, kind, removed=False):
+        """An object document as stored: its fields, the MapObject fields, ``_meta``."""
+        return dict(doc, **message_fields(doc, removed), _id=doc['object_id'], kind=kind, _meta=self.meta())
+
+    def adopt_old_trash(self):
+        """Move the previous version's ``<collection>_trash`` into ``<collection>_Trash``:
+        a rename when only the old one exists, otherwise its entries are copied (same
+        ``_id``: copying twice is harmless) and it is dropped."""
+        if self._trash_adopted:
+            return
+        for _ in range(3):
+            names = set(self.db.list_collection_names(filter={'name': {'$in': [self.old_trash.name,
+                                                                                 self.trash.name]}}))
+            if self.old_trash.name not in names:
+                break
+            try:
+                if self.trash.name not in names:
+                    self.old_trash.rename(self.trash.name)
+                else:
+                    entries = list(self.old_trash.find())
+                    if entries:
+                        self.trash.bulk_write([ReplaceOne({'_id': d['_id']}, d, upsert=True) for d in entries],
+                                              ordered=True)
+                    self.old_trash.drop()
+                break
+            except pymongo.errors.OperationFailure as e:
+                if getattr(e, 'code', None) not in (NAMESPACE_NOT_FOUND, NAMESPACE_EXISTS):
+                    raise
+                # another map node moved it at the same moment: look again
+        self._trash_adopted = True
+
+    def upgrade_documents(self):
+        """Give the object documents of the previous version (no ``_meta``) their MapObject
+        fields and ``_meta``; the filter leaves documents written meanwhile alone."""
+        old = list(self.collection.find({'kind': {'$in': ['object', 'removed']}, '_meta': {'$exists': False}}))
+        ops = []
+        for d in old:
+            try:
+                fields = dict(message_fields(d, d['kind'] == 'removed'), _meta=self.meta())
+            except (KeyError, TypeError, ValueError):
+                continue   # unreadable: the restore reports it (and rebuilds the map)
+            ops.append(UpdateOne({'_id': d['_id'], '_meta': {'$exists': False}}, {'$set': fields}))
+        if ops:
+            self.collection.bulk_write(ops, ordered=False)
+        return len(ops)
 
     def ensure_indexes(self):
         if self._indexed:
             return
+        self.adopt_old_trash()
         self.collection.create_index([('kind', pymongo.ASCENDING), ('label', pymongo.ASCENDING)])
         self.collection.create_index([('kind', pymongo.ASCENDING), ('last_seen_ns', pymongo.ASCENDING)])
         self.trash.create_index([('deleted_at', pymongo.ASCENDING)])
@@ -50,6 +136,7 @@ class ObjectStore:
     def load(self, on_progress=None):
         """(state document or None, object documents) as stored; ``on_progress(read,
         total)`` is called as the documents arrive (total from the state, None without)."""
+        self.upgrade_documents()
         state = self.collection.find_one({'_id': STATE_ID})
         total = None
         if state is not None:
@@ -80,8 +167,8 @@ class ObjectStore:
         self.ensure_indexes()
         # Deletes first, then objects and state: the replaces travel as one command.
         ops = [DeleteOne({'_id': int(i)}) for i in deleted_ids]
-        ops += [ReplaceOne({'_id': doc['object_id']}, dict(doc, _id=doc['object_id'], kind='object'),
-                           upsert=True) for doc in objects]
+        ops += [ReplaceOne({'_id': doc['object_id']}, self.as_message_document(doc, 'object'), upsert=True)
+                for doc in objects]
         ops.append(ReplaceOne({'_id': STATE_ID}, dict(state, _id=STATE_ID, kind='state',
                                                       saved_at=time.time()), upsert=True))
         self.collection.bulk_write(ops, ordered=True)
@@ -98,6 +185,7 @@ class ObjectStore:
     def move_to_trash(self, object_ids, reason='', through_message_id=0):
         """Copy the objects' documents to the trash collection and delete them; returns how many."""
         object_ids = [int(i) for i in object_ids]
+        self.adopt_old_trash()
         docs = list(self.collection.find({'kind': 'object', '_id': {'$in': object_ids}}))
         if not docs:
             return 0
@@ -109,12 +197,11 @@ class ObjectStore:
     def mark_removed(self, doc, removed_at, belief, through_message_id, record=True):
         """An object that left the map on evidence: its document (``kind: removed``) and,
         with ``record``, its trash entry (reason ``seen_empty``; not for a replayed removal)."""
-        fields = dict(doc, removed=True, removed_at=removed_at, belief=belief)
+        fields = self.as_message_document(dict(doc, removed_at=removed_at, belief=belief), 'removed', removed=True)
         if record:
-            self.trash.bulk_write([self._trash_entry(dict(fields, _id=doc['object_id']), time.time(),
-                                                     'seen_empty', through_message_id)])
-        self.collection.replace_one({'_id': doc['object_id']}, dict(fields, _id=doc['object_id'], kind='removed'),
-                                    upsert=True)
+            self.adopt_old_trash()
+            self.trash.bulk_write([self._trash_entry(fields, time.time(), 'seen_empty', through_message_id)])
+        self.collection.replace_one({'_id': doc['object_id']}, fields, upsert=True)
 
     @staticmethod
     def _trash_entry(doc, now, reason, through_message_id):
@@ -140,6 +227,7 @@ class ObjectStore:
     def retire_forgotten(self):
         """The history was replaced: the trash entries keep their record but are not
         replayed into maps of the new history."""
+        self.adopt_old_trash()
         self.trash.update_many({'through_message_id': {'$exists': True}},
                                {'$rename': {'through_message_id': 'through_message_id_of_old_history'}})
 
