@@ -2,7 +2,7 @@
 # mongodb_uri and map_frame are set by the launch file.
 database: message_store            # database of the message history (mongodb_store default)
 collection: message_store          # collection of the stored pom_Arrays
-objects_collection: objects        # fused objects + map state (same server); deleted ones go to objects_trash
+objects_collection: objects        # fused objects + map state (same server); deleted ones go to objects_Trash
 persist: true                      # keep the fused map in objects_collection (restart without re-reading the history)
 rebuild: false                     # true: ignore the stored map, fuse the whole history again and rewrite objects_collection
 poll_rate: 2.0                     # Hz; the map also wakes on every /yolo_store/pom_array

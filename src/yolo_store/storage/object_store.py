@@ -12,8 +12,13 @@ last.  A save cut short (a kill -9 in the middle) leaves objects newer than the
 state or a wrong object count, which ``FusedMap.from_documents`` detects; the map
 is then rebuilt from the message history, which stays the source of truth.
 
-Deleted objects (a user's delete or clear) move to ``<collection>_trash`` with the
-time they were deleted, as mongodb_store does with its trash collections; objects that
+Object documents are also ``yolo_store/MapObject`` messages in mongodb_store's layout
+(the message fields beside yolo_store's own, and ``_meta``), so MessageStoreProxy reads
+them; documents of the previous version get those fields on ``load``.
+
+Deleted objects (a user's delete or clear) move to ``<collection>_Trash`` (mongodb_store's
+name for its trash collections; the previous version's ``<collection>_trash`` is moved
+there on first use) with the time they were deleted; objects that
 left the map on evidence (``kind: removed`` in the collection) are also recorded there
 (reason ``seen_empty``). Each trash entry has ``through_message_id``, the last message
 the map had fused when the object left, so a map rebuilt from the history lets the same
