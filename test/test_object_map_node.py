@@ -204,9 +204,9 @@ def test_bad_input_unusable_stored_map_and_a_late_database(start_node, mongo_ser
     arrays = real_arrays[:60]
     store = ArrayHistory(mongo_server.uri)
     store_arrays(store, arrays)
-    # A document that is not a pom_Array in the middle of the history.
+    # A document of the history (yolo_store's marker) that is not a pom_Array in its middle.
     store.collection.insert_one({'message_id': 1000, 'msgs': 'garbage',
-                                 '_meta': {'stored_type': 'yolo_store/pom_Array'}})
+                                 '_meta': {'stored_type': 'yolo_store/pom_Array', 'yolo_store_history': True}})
     top = store_arrays(store, arrays[:5])[-1]
     # A stored map whose state disagrees with its objects (a save cut short by a kill).
     fused = full_refusion(mongo_server.uri)
