@@ -147,6 +147,35 @@ def test_a_collection_of_the_previous_version_is_migrated(mongo_server, caplog):
         client.close()
 
 
+def test_a_server_with_one_index_per_key_pattern_is_migrated_too(mongo_server, monkeypatch):
+    """mongod before 5.0 refuses a second index on {message_id: 1} with other options
+    (IndexOptionsConflict, 85): the previous index is dropped first."""
+    client = pymongo.MongoClient(mongo_server.uri)
+    raw = client.message_store.message_store
+    raw.create_index([('message_id', pymongo.ASCENDING)], name='message_id_unique', unique=True, sparse=True)
+    doc = to_document(cups(1), message_id=1)
+    del doc['_meta']['yolo_store_history']
+    raw.insert_one(doc)
+    original = pymongo.collection.Collection.create_index
+
+    def create_index(self, keys, **kwargs):
+        if 'message_id_unique' in self.index_information() and kwargs.get('name') != 'message_id_unique':
+            raise pymongo.errors.OperationFailure('Index with name: x already exists with different options', 85)
+        return original(self, keys, **kwargs)
+
+    monkeypatch.setattr(pymongo.collection.Collection, 'create_index', create_index)
+    history = ArrayHistory(mongo_server.uri)
+    try:
+        assert history.max_index() == 1
+        indexes = raw.index_information()
+        assert 'message_id_unique' not in indexes and indexes['message_id_yolo_store_unique']['unique']
+        foreign_writes(raw)
+        assert history.insert(cups(2)) == 2
+    finally:
+        history.close()
+        client.close()
+
+
 @pytest.mark.parametrize('server_does', ['refuse', 'ignore'])
 def test_without_partial_indexes_a_plain_index_and_a_warning(mongo_server, monkeypatch, caplog, server_does):
     original = pymongo.collection.Collection.create_index

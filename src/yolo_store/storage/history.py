@@ -343,8 +343,8 @@ class ArrayHistory:
         legacy = LEGACY_MESSAGE_ID_INDEX in indexes
         if legacy or counter_missing:
             self._adopt_unmarked()
-        self._ensure_message_id_index(indexes)
-        if legacy:
+        self._ensure_message_id_index(indexes, legacy)
+        if legacy and LEGACY_MESSAGE_ID_INDEX in self.collection.index_information():
             # Only now that the partial index (or the fallback) is in place: uniqueness
             # of yolo_store's ids never lapses during the migration.
             try:
@@ -391,7 +391,25 @@ class ArrayHistory:
             self.log.warning('%s: marked %d pom_Array documents of an earlier version as yolo_store\'s '
                              'own (_meta.%s)', self.collection.full_name, result.modified_count, OWN_MARKER)
 
-    def _ensure_message_id_index(self, indexes):
+    def _create_beside_legacy(self, legacy, keys, **options):
+        """create_index; where the server refuses a second index on the key pattern of the
+        previous version's (mongod before 5.0: IndexOptionsConflict / IndexKeySpecsConflict),
+        that one is dropped first: for that moment ids are unique through the counter only."""
+        try:
+            return self.collection.create_index(keys, **options)
+        except pymongo.errors.OperationFailure as e:
+            if isinstance(e, CONNECTION_ERRORS) or not legacy or getattr(e, 'code', None) not in (85, 86):
+                raise
+            self.log.warning('%s: the server keeps one index per key pattern; dropping %s before creating %s',
+                             self.collection.full_name, LEGACY_MESSAGE_ID_INDEX, options.get('name'))
+            try:
+                self.collection.drop_index(LEGACY_MESSAGE_ID_INDEX)
+            except pymongo.errors.OperationFailure as drop_error:
+                if isinstance(drop_error, CONNECTION_ERRORS) or getattr(drop_error, 'code', None) != 27:
+                    raise
+            return self.collection.create_index(keys, **options)
+
+    def _ensure_message_id_index(self, indexes, legacy=False):
         """The unique index on message_id, partial on ``OWN_FILTER``.  Where the server
         refuses partial indexes, or ignores the filter, a plain (not unique) index instead
         and a warning: ids then stay unique through the counter only."""
@@ -400,8 +418,8 @@ class ArrayHistory:
             return
         problem = None
         try:
-            self.collection.create_index([('message_id', pymongo.ASCENDING)], name=MESSAGE_ID_INDEX, unique=True,
-                                         partialFilterExpression=OWN_FILTER)
+            self._create_beside_legacy(legacy, [('message_id', pymongo.ASCENDING)], name=MESSAGE_ID_INDEX,
+                                       unique=True, partialFilterExpression=OWN_FILTER)
             made = self.collection.index_information().get(MESSAGE_ID_INDEX, {})
             if made.get('partialFilterExpression'):
                 return
@@ -417,7 +435,7 @@ class ArrayHistory:
                          'stay unique through the counter only', MESSAGE_ID_INDEX,
                          self.collection.full_name, problem)
         try:
-            self.collection.create_index([('message_id', pymongo.ASCENDING)], name=FALLBACK_MESSAGE_ID_INDEX)
+            self._create_beside_legacy(legacy, [('message_id', pymongo.ASCENDING)], name=FALLBACK_MESSAGE_ID_INDEX)
         except pymongo.errors.OperationFailure as e:
             if isinstance(e, CONNECTION_ERRORS):
                 raise
