@@ -263,6 +263,7 @@ def test_inserted_at_is_ros_time_under_use_sim_time(start_node, rospy_node, mong
     finally:
         stop.set()
         ticker.join(5)
+        clock.unregister()   # no latched /clock left for later tests' nodes
         rospy_node.delete_param('/use_sim_time')
     db = ArrayHistory(mongo_server.uri)
     try:
