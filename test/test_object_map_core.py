@@ -133,6 +133,7 @@ def test_a_hung_database_at_start_is_said_and_stop_ends_the_wait(mongo_server, s
         t.join(10)
         assert answers == [False]
     finally:
+        stop.set()     # the restore thread ends even when an assertion failed
         os.killpg(mongo_server.proc.pid, signal.SIGCONT)
 
 
@@ -170,7 +171,7 @@ def test_a_delete_asked_during_a_save_runs_after_it_and_stays_deleted(stores):
     store.go_on.set()
     updater.join(20)
     m.update_once()                        # the update thread runs it before its next update
-    assert command.wait(5) == (True, 1, 'object %d moved to objects_trash' % victim)
+    assert command.wait(5) == (True, 1, 'object %d moved to objects_Trash' % victim)
     state, ids = stored_object_ids(stores.uri)
     assert victim not in ids and len(ids) == len(PLACES) - 1 == state['object_count']
     # The stored map is usable as it is (no "interrupted save" rebuild at the next start).
