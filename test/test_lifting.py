@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from yolo_store.mapping import lifting
+from yolo_store.conversions.transforms import apply
 from yolo_store.conversions.cloud import depth_to_xyz
 from yolo_store.mapping.lifting import LiftParams
 
@@ -169,7 +170,7 @@ def test_thesis_lying_object_keeps_surface_point_and_fixed_height():
     r = lifting.lift_thesis(xyz, box, MAP_FROM_DOWNWARD)
     assert r.ok and r.lying
     centre_px = xyz[240, 320]
-    expected = lifting._apply(MAP_FROM_DOWNWARD, centre_px[None])[0]
+    expected = apply(MAP_FROM_DOWNWARD, centre_px[None])[0]
     assert r.centre == pytest.approx(expected, abs=1e-6)       # not moved
     assert r.size[2] == 0.05
     assert r.size[0] == pytest.approx(200 * 1.5 / F, abs=1e-3)
@@ -263,7 +264,7 @@ def test_cluster_lying_on_floor_is_the_surface_box():
     r = lifting.lift_cluster(xyz, (220, 190, 420, 290), MAP_FROM_DOWNWARD)
     assert r.ok and r.lying
     assert r.size[2] == 0.05
-    assert r.centre[:2] == pytest.approx(lifting._apply(MAP_FROM_DOWNWARD, xyz[240, 320][None])[0][:2],
+    assert r.centre[:2] == pytest.approx(apply(MAP_FROM_DOWNWARD, xyz[240, 320][None])[0][:2],
                                          abs=0.01)
     f = 1 - 2 * LiftParams().extent_percentile / 100
     assert sorted(r.size[:2]) == pytest.approx(sorted([f * 0.3, f * 0.6]), abs=0.01)

@@ -8,6 +8,7 @@ import pytest
 
 from helpers import shared_data
 from yolo_store.mapping import lifting
+from yolo_store.conversions.transforms import apply
 from yolo_store.evaluation import lifting_spread
 from yolo_store.conversions import pcd
 from yolo_store.detection.detector import Detector
@@ -77,7 +78,7 @@ def object_frame(xyz, box):
     m = np.eye(4)
     m[:3, :3] = np.stack([np.cross(forward, n), forward, n])
     m[:3, 3] = [0.0, 0.0, d]
-    return m, lifting._apply(m, pts)
+    return m, apply(m, pts)
 
 
 def check_on_object(result, obj):

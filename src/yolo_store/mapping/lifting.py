@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from yolo_store.mapping.class_sizes import size_of
+from yolo_store.conversions.transforms import apply
 
 ESTIMATORS = ('cluster', 'thesis')
 # Clusters spanning their box within this share of the best one's span count as spanning
@@ -200,11 +201,6 @@ def cross_pixels(box):
 CROSS_NAMES = ('centre', 'up', 'down', 'left', 'right')
 
 
-def _apply(m, pts):
-    pts = np.asarray(pts, np.float64)
-    return pts @ m[:3, :3].T + m[:3, 3]
-
-
 # ---------------------------------------------------------------- thesis estimator
 
 def thesis_from_points(centre, up, down, left, right, camera, cross_px, box_px, params=LiftParams()):
@@ -239,7 +235,7 @@ def lift_thesis(xyz, box, map_from_camera, params=LiftParams(), valid=None):
         missing = [CROSS_NAMES[i] for i in np.nonzero(~found)[0]]
         return Lifted(reason='no valid point within %d rings of the %s point(s) of box %s'
                       % (params.max_layers, ', '.join(missing), tuple(box)))
-    pts = _apply(map_from_camera, xyz[found_px[:, 0], found_px[:, 1]])
+    pts = apply(map_from_camera, xyz[found_px[:, 0], found_px[:, 1]])
     camera = map_from_camera[:3, 3]
     return thesis_from_points(*pts, camera=camera, cross_px=(dv, du),
                               box_px=(box[3] - box[1], box[2] - box[0]), params=params)
@@ -361,7 +357,7 @@ def lift_cluster(xyz, box, map_from_camera, params=LiftParams(), valid=None, lab
             return Lifted(reason='the depth cluster at the centre of box %s spans only %.0f%% of its '
                           'width and %.0f%% of its height (need %.0f%%): a fragment, not the object'
                           % (tuple(box), 100 * fill_u, 100 * fill_v, 100 * params.min_fill))
-    return cluster_from_points(_apply(map_from_camera, box_pts[inside]), map_from_camera[:3, 3], params)
+    return cluster_from_points(apply(map_from_camera, box_pts[inside]), map_from_camera[:3, 3], params)
 
 
 def _outside(boxes, x0, y0, x1, y1, k):
@@ -393,7 +389,7 @@ def _lift_by_size(shrunk_depths, box_pts, rows, cols, k, box, map_from_camera, s
         if span < params.min_fill:
             faults.append('%s spans %.0f%% of it' % (where, 100 * span))
             continue
-        pts = _apply(map_from_camera, box_pts[inside])
+        pts = apply(map_from_camera, box_pts[inside])
         problem = size_problem(pts, size, at_border, params)
         if problem is None:
             fitting.append((span, pts))

@@ -52,7 +52,8 @@ def object_id(obj):
     return None if value is None else int(value)
 
 
-def _vec3(value, what):
+def vec3(value, what):
+    """A 3-vector of float64 from a sequence, a dict with x, y, z or a Point/Vector3."""
     if value is None:
         raise QueryError('map object has no %s' % what)
     if isinstance(value, dict):
@@ -63,13 +64,13 @@ def _vec3(value, what):
 
 
 def position_of(obj):
-    return _vec3(attribute(obj, 'position'), 'position')
+    return vec3(attribute(obj, 'position'), 'position')
 
 
 def parse_point(point):
     """A finite 3D point from a sequence, a dict or a geometry_msgs/Point."""
     try:
-        p = _vec3(point, 'point')
+        p = vec3(point, 'point')
     except (TypeError, ValueError) as e:
         raise QueryError('point must be three numbers x y z, got %r (%s)' % (point, e))
     if not np.isfinite(p).all():

@@ -39,3 +39,15 @@ def record(path, topic='/yolo_store/timing'):
     rospy.spin()
     rec.close()
     return rec.rows
+
+
+def stage_timing(stamp, frame_id, message_id, stages):
+    """A StageTiming of this node: ``stages`` a list of (name, ms)."""
+    t = StageTiming()
+    t.header.stamp = stamp
+    t.header.frame_id = frame_id
+    t.node = rospy.get_name()
+    t.message_id = int(message_id)
+    t.stages = [name for name, _ in stages]
+    t.ms = [float(ms) for _, ms in stages]
+    return t
