@@ -11,7 +11,7 @@ max_arrays_per_update: 2000        # arrays fused before the map is saved and pu
 db_retry_s: 2.0                    # s between tries while the database is away
 # Fusion (thesis Section 5.3)
 confidence_threshold: 0.35         # boxes below this detector confidence are ignored
-excluded_classes: [person]         # classes that never enter the map (people move)
+exclude_classes: [person]          # classes that never enter the map (people move); the detector and object_mapping have their own
 sphere_classes: [apple, orange, sports ball]
 cylinder_classes: [cup, bottle, vase]   # every other class is a cube
 shape_scale: {cube: 1.0, sphere: 0.9, cylinder: 0.9}   # marker extent = fused size * factor
@@ -56,7 +56,7 @@ evidence:
   occluded_fraction: 0.3           # share of the window in front of the object: occluded
   min_range: 0.1                   # m; closer centres count as behind the camera
   border_px: 0                     # centres this close to the image border count as outside
-persistence:                       # persistence filter (Rosen, Mason, Leonard, ICRA 2016)
+existence:                         # existence (persistence) filter (Rosen, Mason, Leonard, ICRA 2016)
   p_miss: 0.1                      # P(free space seen | object there)
   p_false: 0.05                    # P(a box matched | object gone)
   survival_kind: exponential       # prior on how long an object stays: exponential or weibull

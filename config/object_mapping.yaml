@@ -9,7 +9,7 @@ detect_timeout: 8.0            # s; the thesis waited up to 8 s for the detector
 tf_timeout: 0.5                # s to wait for map <- cloud frame at the cloud's stamp
 max_range: 10.0                # m from the camera; farther or non-finite points are ignored (Xtion/Kinect depth is useful to < ~8 m)
 estimator: cluster             # cluster (default, see doc/object_mapping.md) or thesis
-ignore_labels: [person]        # classes never mapped
+exclude_classes: [person]      # classes never lifted to 3D (boxes of them are dropped here)
 max_index_service: /database/get_max_index
 store_service: /database/store
 store_timeout: 10.0            # s to wait for the database's acknowledgement

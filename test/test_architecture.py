@@ -9,7 +9,8 @@ import sys
 
 SRC = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'src')
 SUBPACKAGES = {'nodes', 'detection', 'mapping', 'storage', 'conversions', 'evaluation', 'cli'}
-TOP_LEVEL = {'__init__', 'client'}          # the package itself and the map's client
+TOP_LEVEL = {'__init__', 'client',          # the package itself and the map's client
+             'params', 'node_params'}  # the parameter layer: the loader and the nodes' dataclasses
 ROS_RUNTIME = {'rospy', 'tf2_ros', 'rosgraph', 'rosnode', 'rosservice', 'roslaunch'}
 # Modules that may use ROS at run time: the nodes, the client and the command-line tools.
 MAY_USE_ROS = ('yolo_store.nodes.', 'yolo_store.client', 'yolo_store.cli.')

@@ -42,8 +42,8 @@ def test_person_and_low_confidence_never_enter_the_map():
     assert [(o.label, o.position) for o in fused.objects()] == [('cup', (2, 0, 0)), ('bottle', (3, 0, 0))]
 
 
-def test_excluded_classes_and_threshold_are_configurable():
-    fused = FusedMap(FusionConfig(confidence_threshold=0.1, excluded_classes=['dog']))
+def test_exclude_classes_and_threshold_are_configurable():
+    fused = FusedMap(FusionConfig(confidence_threshold=0.1, exclude_classes=['dog']))
     fused.update_boxes(1, [box(0, 0, 0, label='person', conf=0.2), box(5, 0, 0, label='dog')])
     assert [o.label for o in fused.objects()] == ['person']
 
@@ -622,7 +622,7 @@ def test_restore_refuses_interrupted_saves_and_other_parameters():
 
 
 def test_class_names_in_coco_spelling_are_the_detector_labels():
-    cfg = FusionConfig(cylinder_classes=['tv'], excluded_classes=['dining table'])
+    cfg = FusionConfig(cylinder_classes=['tv'], exclude_classes=['dining table'])
     fused = FusedMap(cfg)
     fused.update([pom(1, [box(0, 0, 0, label='tv'), box(2, 0, 0, label='dining table')]),
                   pom(2, [box(0, 0, 0, label='tvmonitor')])])

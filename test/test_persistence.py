@@ -218,7 +218,7 @@ def test_filter_bad_input_is_named():
         b.update(False, math.nan)
     with pytest.raises(ExistenceError, match='unknown survival prior kind'):
         survival_from_dict({'kind': 'gamma'})
-    with pytest.raises(ExistenceError, match='unknown persistence parameter'):
+    with pytest.raises(ExistenceError, match='unknown existence parameter'):
         ExistenceParams.from_dict({'p_mis': 0.1})
     with pytest.raises(ExistenceError, match='removal_threshold'):
         ExistenceParams.from_dict({'removal_threshold': 0})

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from yolo_store.mapping.query import attribute, object_id
+from yolo_store.mapping.query import attribute, object_id, vec3
 from yolo_store.conversions.transforms import apply
 
 
@@ -479,7 +479,7 @@ class PersistenceBelief:
 
 @dataclass
 class ExistenceParams:
-    """Filter parameters (config keys ``persistence/*``)."""
+    """Filter parameters (config keys ``existence/*``, once ``persistence/*``)."""
     p_miss: float = 0.1            # P(free space seen | object there)
     p_false: float = 0.05          # P(detection matched | object gone)
     survival_kind: str = 'exponential'
@@ -501,11 +501,14 @@ class ExistenceParams:
             raise ExistenceError('removal_threshold = %r: must be in (0, 1)' % (self.removal_threshold,))
         return PersistenceBelief(t0, self.p_miss, self.p_false, self.survival()).update(True, t0)
 
+    def check(self):
+        """The validation hook: raises ExistenceError for a bad value."""
+        self.new_belief(0.0)  # validates every value
+        return self
+
     @classmethod
     def from_dict(cls, d):
-        p = cls(**_known_parameters(cls, d, ExistenceError, 'persistence'))
-        p.new_belief(0.0)  # validates every value
-        return p
+        return cls(**_known_parameters(cls, d, ExistenceError, 'existence')).check()
 
 
 # ---------------------------------------------------------------------------
@@ -634,8 +637,8 @@ class ExistenceTracker:
                                        frame.map_from_camera, None, frame.intrinsics,
                                        self.evidence), []
         ids = list(by_id)
-        centres = np.array([_vec(by_id[i], 'position') for i in ids])
-        sizes = np.array([_vec(by_id[i], 'size') for i in ids])
+        centres = np.array([vec3(attribute(by_id[i], 'position'), 'position') for i in ids])
+        sizes = np.array([vec3(attribute(by_id[i], 'size'), 'size') for i in ids])
         matched = set(matched_ids)
         vis = classify_visibility(centres, sizes, frame.depth, frame.map_from_camera,
                                   [j for j, i in enumerate(ids) if i in matched],
@@ -690,15 +693,6 @@ def evidence_step(fused, tracker, frame, matched_ids):
 def _object_id(obj):
     """Id of a map object; an object without one is an error here (beliefs are keyed by it)."""
     return int(object_id(obj))
-
-
-def _vec(obj, name):
-    v = attribute(obj, name)
-    if isinstance(v, dict):
-        v = (v['x'], v['y'], v['z'])
-    elif hasattr(v, 'x'):
-        v = (v.x, v.y, v.z)
-    return np.asarray(v, dtype=np.float64).reshape(3)
 
 
 def _seen_s(obj, name):

@@ -3,7 +3,7 @@
 The algorithm of the thesis's visualization node, made incremental:
 
 * boxes are processed from the oldest stored message to the newest;
-* boxes of excluded classes (``person``: people move) and boxes with a confidence
+* boxes of excluded classes (``exclude_classes``, ``person``: people move) and boxes with a confidence
   below the threshold never enter the map;
 * a new box *replaces* every map object whose centre is closer than half the new
   box's length (its largest extent); the merged object's weight is the sum of the
@@ -65,10 +65,16 @@ class FusionConfigError(ValueError):
     """A fusion parameter has a value that cannot work."""
 
 
+# Old names of fields: the fingerprint keeps using them, so a stored map is not rebuilt
+# because of a rename, and the parameter loader names the new name for an old one.
+FINGERPRINT_NAMES = {'exclude_classes': 'excluded_classes'}
+
+
 @dataclass
 class FusionConfig:
+    RENAMED = {old: new for new, old in FINGERPRINT_NAMES.items()}
     confidence_threshold: float = 0.35
-    excluded_classes: tuple = ('person',)
+    exclude_classes: tuple = ('person',)
     sphere_classes: tuple = ('apple', 'orange', 'sports ball')
     cylinder_classes: tuple = ('cup', 'bottle', 'vase')
     # Marker extent = fused size * factor of the object's shape.
@@ -110,7 +116,7 @@ class FusionConfig:
 
     def __post_init__(self):
         # Class names in the detector's spelling ("tv" is "tvmonitor"), as the labels are.
-        for name in ('excluded_classes', 'sphere_classes', 'cylinder_classes'):
+        for name in ('exclude_classes', 'sphere_classes', 'cylinder_classes'):
             value = getattr(self, name)
             if isinstance(value, str) or not all(isinstance(c, str) for c in value):
                 raise FusionConfigError('%s must be a list of class names, got %r' % (name, value))
@@ -176,6 +182,10 @@ class FusionConfig:
         params = dict(params or {})
         known = set(cls.__dataclass_fields__)
         unknown = set(params) - known
+        renamed = sorted(k for k in unknown if k in cls.RENAMED)
+        if renamed:
+            raise FusionConfigError('renamed fusion parameter(s): %s' % ', '.join(
+                '%s (now %s)' % (k, cls.RENAMED[k]) for k in renamed))
         if unknown:
             raise FusionConfigError('unknown fusion parameter(s): %s (known: %s)'
                                     % (', '.join(sorted(unknown)), ', '.join(sorted(known))))
@@ -201,8 +211,10 @@ class FusionConfig:
     def fingerprint(self):
         """A short hash of everything that changes the fused result.
 
-        Not the marker scales: they change what is drawn, not the fused objects."""
-        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != 'shape_scale'}
+        Not the marker scales: they change what is drawn, not the fused objects.  Fields
+        renamed since maps were stored go in under their old names (FINGERPRINT_NAMES)."""
+        d = {FINGERPRINT_NAMES.get(k, k): getattr(self, k) for k in self.__dataclass_fields__
+             if k != 'shape_scale'}
         text = json.dumps(d, sort_keys=True, default=list)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -447,7 +459,7 @@ class FusedMap:
         cfg = self.config
         result = UpdateResult(arrays=1)
         for box in boxes:
-            if box.label in cfg.excluded_classes or box.confidence < cfg.confidence_threshold:
+            if box.label in cfg.exclude_classes or box.confidence < cfg.confidence_threshold:
                 result.filtered += 1
                 continue
             kept, gone = self._fuse_box(message_id, box)

@@ -11,6 +11,7 @@ import os
 import re
 import stat
 import sys
+from dataclasses import dataclass
 from urllib.parse import quote_plus
 
 from pymongo.errors import InvalidURI
@@ -21,6 +22,22 @@ DEFAULT_PASSWORD_ENV = 'YOLO_STORE_MONGODB_PASSWORD'
 MASK = '***'
 
 _SCHEME = re.compile(r'mongodb(?:\+srv)?://')
+
+
+@dataclass
+class MongoParams:
+    """The server parameters of a node (``~mongodb_uri``, ``~mongodb_password_env``,
+    ``~mongodb_password_file``), a flat group of the nodes' parameter dataclasses."""
+    mongodb_uri: str = DEFAULT_URI
+    mongodb_password_env: str = DEFAULT_PASSWORD_ENV
+    mongodb_password_file: str = ''
+
+
+def short_error(error):
+    """The first part of an error's text (pymongo appends its whole topology description),
+    at most 200 characters."""
+    text = str(error).split(', Timeout:')[0].split(' (configured timeouts')[0]
+    return text if len(text) < 200 else text[:197] + '...'
 
 
 class CredentialsError(ValueError):
@@ -214,7 +231,13 @@ def ros_client_uri(get_param, logerr, logwarn, prefix='~'):
     raises: a problem is logged (naming what is wrong) and the URI without user
     information is returned, so the node keeps running and the server's refusal shows in
     its log."""
-    uri, password_env, password_file = ros_params(get_param, prefix)
+    return params_client_uri(MongoParams(*ros_params(get_param, prefix)), logerr, logwarn)
+
+
+def params_client_uri(params, logerr, logwarn):
+    """``ros_client_uri`` of loaded ``MongoParams``."""
+    uri, password_env, password_file = (params.mongodb_uri, params.mongodb_password_env or '',
+                                        params.mongodb_password_file or '')
     try:
         creds = resolve(uri, password_env, password_file)
     except CredentialsError as e:

@@ -1,0 +1,145 @@
+"""The ``~`` parameters of the nodes: one dataclass of defaults per node (no rospy).
+
+Each node reads ``rospy.get_param('~')`` (all its private parameters) through
+``yolo_store.params.load`` into its dataclass here; groups of parameters that belong to
+a component are that component's dataclass (``FusionConfig``, ``LiftParams``,
+``EvidenceParams``, ``ExistenceParams``, ``MongoParams``), read from the same level
+(``flat``) or from a nested dict (``evidence``, ``existence``).  ``NODES`` says which
+YAML file in config/ and which page in doc/ belong to which node; the tests check both
+against these defaults.
+"""
+from dataclasses import dataclass, field
+
+from yolo_store.detection.models import DEFAULT_MODEL
+from yolo_store.mapping import lifting
+from yolo_store.mapping.existence import EvidenceParams, ExistenceParams
+from yolo_store.mapping.fusion import FusionConfig
+from yolo_store.storage.mongo_uri import MongoParams
+
+FLAT = {'flat': True}
+CLOUD_TOPIC = '/hsrb/head_rgbd_sensor/depth_registered/rectified_points'
+CAMERA_FRAME = 'head_rgbd_sensor_rgb_frame'
+
+
+@dataclass
+class YoloParams:
+    """Node ``yolo`` (doc/detector.md)."""
+    model: str = DEFAULT_MODEL
+    weights: str = ''
+    names: str = ''
+    input_width: int = 416
+    input_height: int = 320
+    confidence_threshold: float = 0.35
+    nms_iou: float = 0.45
+    cross_class_nms_iou: float = 0.7
+    threads: int = 2
+    classes: list = field(default_factory=list)
+    exclude_classes: list = field(default_factory=list)
+    image_topic: str = ''
+
+    def check(self):
+        for name in ('classes', 'exclude_classes'):
+            if not all(isinstance(c, str) for c in getattr(self, name)):
+                raise ValueError('%s must be a list of class names, got %r' % (name, getattr(self, name)))
+        return self
+
+
+@dataclass
+class ObjectMappingParams:
+    """Node ``object_mapping`` (doc/object_mapping.md); the lifting parameters are flat."""
+    RENAMED = {'ignore_labels': 'exclude_classes'}
+    cloud_topic: str = CLOUD_TOPIC
+    camera_frame: str = CAMERA_FRAME
+    map_frame: str = 'map'
+    detection_mode: str = 'service'
+    detect_service: str = '/yolo/detect'
+    detect_timeout: float = 8.0
+    boxes_topic: str = '/yolo/bounding_boxes'
+    tf_timeout: float = 0.5
+    max_range: float = 10.0
+    estimator: str = 'cluster'
+    exclude_classes: list = field(default_factory=lambda: ['person'])
+    max_index_service: str = '/database/get_max_index'
+    store_service: str = '/database/store'
+    store_timeout: float = 10.0
+    lift: lifting.LiftParams = field(default_factory=lifting.LiftParams, metadata=FLAT)
+
+    def check(self):
+        if self.estimator not in lifting.ESTIMATORS:
+            raise ValueError('estimator must be one of %s, got %r' % (', '.join(lifting.ESTIMATORS), self.estimator))
+        if self.detection_mode not in ('service', 'topic'):
+            raise ValueError('detection_mode must be service or topic, got %r' % (self.detection_mode,))
+        if not 0 < self.max_range < 1e9:
+            raise ValueError('max_range must be a positive number of metres, got %r' % (self.max_range,))
+        if not all(isinstance(c, str) for c in self.exclude_classes):
+            raise ValueError('exclude_classes must be a list of class names, got %r' % (self.exclude_classes,))
+        return self
+
+
+@dataclass
+class DatabaseParams:
+    """Node ``database`` (doc/database.md)."""
+    mongo: MongoParams = field(default_factory=MongoParams, metadata=FLAT)
+    database: str = 'message_store'
+    collection: str = 'message_store'
+    environment: str = 'default'
+    name: str = ''
+    spool_path: str = ''
+    server_timeout_s: float = 1.5
+    retry_initial_s: float = 0.2
+    retry_max_s: float = 5.0
+
+    def check(self):
+        for name in ('server_timeout_s', 'retry_initial_s', 'retry_max_s'):
+            if not getattr(self, name) > 0:
+                raise ValueError('%s must be > 0, got %r' % (name, getattr(self, name)))
+        return self
+
+
+@dataclass
+class ObjectMapParams:
+    """Node ``object_map`` (doc/object_map.md; ``evidence`` and ``existence``: doc/queries.md);
+    the fusion parameters (``FusionConfig``) are flat."""
+    RENAMED = {'persistence': 'existence'}
+    mongo: MongoParams = field(default_factory=MongoParams, metadata=FLAT)
+    database: str = 'message_store'
+    collection: str = 'message_store'
+    objects_collection: str = 'objects'
+    map_frame: str = 'map'
+    persist: bool = True
+    rebuild: bool = False
+    poll_rate: float = 2.0
+    publish_rate: float = 1.0
+    max_arrays_per_update: int = 2000
+    db_retry_s: float = 2.0
+    fusion: FusionConfig = field(default_factory=FusionConfig, metadata=FLAT)
+    include_unconfirmed: bool = False
+    marker_alpha: float = 0.6
+    text_height: float = 0.06
+    evidence_enabled: bool = True
+    cloud_topic: str = CLOUD_TOPIC
+    camera_frame: str = CAMERA_FRAME
+    tf_timeout: float = 0.5
+    frame_downsample: int = 2
+    frame_buffer: int = 60
+    frame_buffer_s: float = 5.0
+    names: str = 'coco.names'
+    evidence: EvidenceParams = field(default_factory=EvidenceParams)
+    existence: ExistenceParams = field(default_factory=ExistenceParams)
+
+    def check(self):
+        for name in ('poll_rate', 'publish_rate'):
+            if not getattr(self, name) > 0:
+                raise ValueError('%s must be > 0, got %r' % (name, getattr(self, name)))
+        if self.max_arrays_per_update < 1:
+            raise ValueError('max_arrays_per_update must be >= 1, got %r' % (self.max_arrays_per_update,))
+        return self
+
+
+# node name -> (its dataclass, its YAML file in config/, its doc page)
+NODES = {
+    'yolo': (YoloParams, 'config/detector.yaml', 'doc/detector.md'),
+    'object_mapping': (ObjectMappingParams, 'config/object_mapping.yaml', 'doc/object_mapping.md'),
+    'database': (DatabaseParams, 'config/database.yaml', 'doc/database.md'),
+    'object_map': (ObjectMapParams, 'config/object_map.yaml', 'doc/object_map.md'),
+}
