@@ -30,15 +30,10 @@ import pymongo.errors
 from yolo_store.mapping.fusion import FusedMap, FusedObject, UpdateResult
 from yolo_store.mapping.existence import FrameBuffer, ExistenceTracker, evidence_step
 from yolo_store.mapping.query import QueryError, find_by_id, run_query
+from yolo_store.storage.mongo_uri import short_error
 
 DB_ERRORS = (pymongo.errors.PyMongoError, OSError)
 NOT_LOADED = 'map not loaded yet'   # how clients (map_client) know to wait and ask again
-
-
-def short_error(error):
-    # pymongo appends its whole topology description; the first part says what happened.
-    text = str(error).split(', Timeout:')[0].split(' (configured timeouts')[0]
-    return text if len(text) < 200 else text[:197] + '...'
 
 
 class Command:

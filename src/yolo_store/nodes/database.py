@@ -21,7 +21,9 @@ import rosgraph
 import rospy
 
 from yolo_store.storage import history as store_lib
-from yolo_store.storage.mongo_uri import mask_uri, ros_client_uri
+from yolo_store.storage.mongo_uri import mask_uri, params_client_uri, short_error
+from yolo_store.node_params import DatabaseParams
+from yolo_store.nodes.params import load_params
 from yolo_store.msg import pom_Array
 from yolo_store.storage.spool import Spool, SpoolLockedError
 from yolo_store.srv import GetMaxIndex, GetMaxIndexResponse, StorePomArray, StorePomArrayResponse
@@ -59,18 +61,17 @@ def legacy_spool_path(environment, database, collection):
 
 class DatabaseNode:
     def __init__(self):
-        client_uri = ros_client_uri(rospy.get_param, rospy.logerr, rospy.logwarn)   # ~mongodb_uri with the password from ~mongodb_password_env/_file
+        p = load_params(DatabaseParams, 'database')
+        client_uri = params_client_uri(p.mongo, rospy.logerr, rospy.logwarn)   # ~mongodb_uri with the password from ~mongodb_password_env/_file
         self.uri = mask_uri(client_uri)  # what the log shows: the password masked
-        database = rospy.get_param('~database', 'message_store')
-        collection = rospy.get_param('~collection', 'message_store')
-        environment = rospy.get_param('~environment', 'default')
+        database, collection, environment = p.database, p.collection, p.environment
         self.node_name = rospy.get_name()
-        spool_param = rospy.get_param('~spool_path', '')
+        spool_param = p.spool_path
         spool_path = spool_param or default_spool_path(environment, self.node_name, database, collection)
-        self.name = rospy.get_param('~name', '')
-        self.retry_initial_s = float(rospy.get_param('~retry_initial_s', 0.2))
-        self.retry_max_s = float(rospy.get_param('~retry_max_s', 5.0))
-        self.timeout_s = float(rospy.get_param('~server_timeout_s', 1.5))
+        self.name = p.name
+        self.retry_initial_s = p.retry_initial_s
+        self.retry_max_s = p.retry_max_s
+        self.timeout_s = p.server_timeout_s
 
         # One process per spool (an exclusive lock; SpoolLockedError names the holder).
         self.spool = Spool(spool_path, logger=_RospyLogger(), owner='node ' + self.node_name,
@@ -172,7 +173,7 @@ class DatabaseNode:
             except pymongo.errors.PyMongoError as e:
                 if not warned:
                     rospy.logwarn('database: waiting for the server at %s (%s); services start when it answers',
-                                  self.uri, _short(e))
+                                  self.uri, short_error(e))
                     warned = True
             time.sleep(delay)
             delay = min(delay * 2, self.retry_max_s)
@@ -221,7 +222,7 @@ class DatabaseNode:
         if code != 1 or not uri:
             if not self._lookup_warned:
                 rospy.logwarn('database: could not look up the producer %s at the master (%s); its retries '
-                              'are not recognised as such', caller, _short(text))
+                              'are not recognised as such', caller, short_error(text))
                 self._lookup_warned = True
             return None
         key = '%s %s' % (caller, uri)
@@ -310,7 +311,7 @@ class DatabaseNode:
                 return
             self.outage_since = time.monotonic()
         rospy.logwarn('database: server at %s unreachable or refusing writes (%s); keeping arrays in '
-                      'order in %s and retrying with back-off', self.uri, _short(error), self.spool.path)
+                      'order in %s and retrying with back-off', self.uri, short_error(error), self.spool.path)
 
     def _flush_loop(self):
         delay = self.retry_initial_s
@@ -405,11 +406,6 @@ class _TimeoutTransport(xmlrpc.client.Transport):
         connection = super().make_connection(host)
         connection.timeout = self._timeout_s
         return connection
-
-
-def _short(error):
-    text = str(error)
-    return text if len(text) < 160 else text[:157] + '...'
 
 
 def main():

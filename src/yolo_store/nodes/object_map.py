@@ -25,24 +25,21 @@ from visualization_msgs.msg import MarkerArray
 from yolo_store.conversions.cloud import CloudError, cloud_to_arrays
 from yolo_store.detection.labels import canonical_label, read_names
 from yolo_store.detection.models import resolve_model_file
-from yolo_store.mapping.fusion import FusionConfig, FusionConfigError
 from yolo_store.storage.object_store import ObjectStore
 from yolo_store.mapping.markers import MarkerBuilder
-from yolo_store.storage.mongo_uri import mask_uri, ros_client_uri
+from yolo_store.storage.mongo_uri import mask_uri, params_client_uri, short_error
 from yolo_store.msg import MapObject, StageTiming, pom_Array
-from yolo_store.mapping.object_map import DB_ERRORS, ObjectMap, short_error
-from yolo_store.mapping.existence import (EvidenceError, EvidenceParams, FrameBuffer, ExistenceError,
-                                    ExistenceParams, ExistenceTracker, prepare_frame)
+from yolo_store.mapping.object_map import DB_ERRORS, ObjectMap
+from yolo_store.mapping.existence import EvidenceError, FrameBuffer, ExistenceTracker, prepare_frame
+from yolo_store.node_params import ObjectMapParams
+from yolo_store.nodes.params import load_params
+from yolo_store.nodes.timing_recorder import stage_timing
 from yolo_store.mapping.query import QueryError
 from yolo_store.srv import (ClearMap, ClearMapResponse, DeleteObject, DeleteObjectResponse, GetObjects,
                             GetObjectsResponse, QueryObjects, QueryObjectsResponse)
 from yolo_store.storage.history import ArrayHistory
 from yolo_store.conversions.transforms import transform_to_matrix
 
-FUSION_PARAMS = ('confidence_threshold', 'excluded_classes', 'sphere_classes', 'cylinder_classes',
-                 'shape_scale', 'weight_increment', 'association', 'match_radius_factor', 'min_overlap',
-                 'min_times_seen', 'merge_across_classes', 'confusable_classes', 'cross_class_min_iou',
-                 'label_twin_min_overlap', 'class_radius_factor', 'min_detection_rate')
 COMMAND_TIMEOUT_S = 30.0   # a delete or clear waits this long for the update thread
 
 
@@ -89,55 +86,39 @@ class _RosLog:
 
 class ObjectMapNode:
     def __init__(self):
-        p = lambda name, default: rospy.get_param('~' + name, default)  # noqa: E731
-        client_uri = ros_client_uri(rospy.get_param, rospy.logerr, rospy.logwarn)   # ~mongodb_uri with the password from ~mongodb_password_env/_file
+        p = load_params(ObjectMapParams, 'object_map')
+        client_uri = params_client_uri(p.mongo, rospy.logerr, rospy.logwarn)   # ~mongodb_uri with the password from ~mongodb_password_env/_file
         self.uri = mask_uri(client_uri)  # what the log shows: the password masked
-        database = p('database', 'message_store')
-        collection = p('collection', 'message_store')
-        objects_collection = p('objects_collection', 'objects')
-        self.map_frame = p('map_frame', 'map')
-        self.poll_rate = float(p('poll_rate', 2.0))
-        self.publish_rate = float(p('publish_rate', 1.0))
-        self.retry_s = float(p('db_retry_s', 2.0))
-        fusion_params = {k: rospy.get_param('~' + k) for k in FUSION_PARAMS if rospy.has_param('~' + k)}
-        try:
-            config = FusionConfig.from_dict(fusion_params)
-        except (FusionConfigError, TypeError) as e:
-            rospy.logerr('object_map: bad fusion parameters (%s); using the defaults', e)
-            config = FusionConfig()
-        if self.poll_rate <= 0 or self.publish_rate <= 0:
-            rospy.logwarn('object_map: poll_rate and publish_rate must be > 0; using 2 and 1 Hz')
-            self.poll_rate, self.publish_rate = 2.0, 1.0
-        try:
-            tracker = ExistenceTracker(ExistenceParams.from_dict(p('persistence', {})),
-                                         EvidenceParams.from_dict(p('evidence', {})))
-        except (EvidenceError, ExistenceError, TypeError) as e:
-            rospy.logerr('object_map: bad evidence/persistence parameters (%s); using the defaults', e)
-            tracker = ExistenceTracker()
+        objects_collection = p.objects_collection
+        self.map_frame = p.map_frame
+        self.poll_rate = p.poll_rate
+        self.publish_rate = p.publish_rate
+        self.retry_s = p.db_retry_s
+        config = p.fusion
+        tracker = ExistenceTracker(p.existence, p.evidence)
 
         self.map = ObjectMap(
-            config, ArrayHistory(client_uri, database, collection, logger=_RosLog(once=True)),
-            ObjectStore(client_uri, database, objects_collection), tracker=tracker,
-            frames=FrameBuffer(int(p('frame_buffer', 60)), float(p('frame_buffer_s', 5.0))),
-            persist=bool(p('persist', True)), rebuild=bool(p('rebuild', False)),
-            max_arrays_per_update=int(p('max_arrays_per_update', 2000)), retry_s=self.retry_s,
+            config, ArrayHistory(client_uri, p.database, p.collection, logger=_RosLog(once=True)),
+            ObjectStore(client_uri, p.database, objects_collection), tracker=tracker,
+            frames=FrameBuffer(p.frame_buffer, p.frame_buffer_s),
+            persist=p.persist, rebuild=p.rebuild,
+            max_arrays_per_update=p.max_arrays_per_update, retry_s=self.retry_s,
             # Services (not markers) also answer with objects seen fewer than min_times_seen times.
-            include_unconfirmed=bool(p('include_unconfirmed', False)),
-            known_labels=self._known_labels(p('names', 'coco.names')),
+            include_unconfirmed=p.include_unconfirmed,
+            known_labels=self._known_labels(p.names),
             trash_name=objects_collection + '_trash', log=_RosLog())
         self.markers = MarkerBuilder(self.map_frame, config.shape_scale,
-                                     alpha=float(p('marker_alpha', 0.6)),
-                                     text_height=float(p('text_height', 0.06)))
+                                     alpha=p.marker_alpha, text_height=p.text_height)
         self._wake = threading.Event()
         self._stopping = threading.Event()   # set at shutdown: ends the waits for the database
         rospy.on_shutdown(self._stopping.set)
 
         # Moved and removed objects: evidence from the clouds of the fused arrays.
-        self.evidence_enabled = bool(p('evidence_enabled', True))
-        self.cloud_topic = p('cloud_topic', '/hsrb/head_rgbd_sensor/depth_registered/rectified_points')
-        self.camera_frame = p('camera_frame', 'head_rgbd_sensor_rgb_frame')
-        self.tf_timeout = float(p('tf_timeout', 0.5))
-        self.frame_downsample = int(p('frame_downsample', 2))
+        self.evidence_enabled = p.evidence_enabled
+        self.cloud_topic = p.cloud_topic
+        self.camera_frame = p.camera_frame
+        self.tf_timeout = p.tf_timeout
+        self.frame_downsample = p.frame_downsample
 
         self.marker_pub = rospy.Publisher('/yolo_store/markers', MarkerArray, queue_size=1, latch=True)
         self.timing_pub = rospy.Publisher('/yolo_store/timing', StageTiming, queue_size=50)
@@ -181,14 +162,8 @@ class ObjectMapNode:
 
     def publish_timing(self, report):
         """One StageTiming per fused update, stamped with the newest fused array's stamp."""
-        t = StageTiming()
-        t.header.stamp = report.stamp
-        t.header.frame_id = self.map_frame
-        t.node = rospy.get_name()
-        t.message_id = int(self.map.last_message_id)
-        t.stages = [name for name, _ in report.stages]
-        t.ms = [float(ms) for _, ms in report.stages]
-        self.timing_pub.publish(t)
+        self.timing_pub.publish(stage_timing(report.stamp, self.map_frame, self.map.last_message_id,
+                                             report.stages))
 
     # ---- services ------------------------------------------------------------------
     def handle_get_objects(self, req):

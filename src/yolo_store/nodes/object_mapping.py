@@ -25,6 +25,9 @@ from yolo_store.conversions.cloud import CloudError, cloud_to_arrays, limit_rang
 from yolo_store.detection.labels import canonical_label
 from yolo_store.conversions.image import rgb_to_image
 from yolo_store.msg import BoundingBoxes, Label, StageTiming, pom_Array, pom_msg
+from yolo_store.node_params import ObjectMappingParams
+from yolo_store.nodes.params import load_params
+from yolo_store.nodes.timing_recorder import stage_timing
 from yolo_store.srv import Detect, GetMaxIndex, StorePomArray
 from yolo_store.conversions.transforms import transform_to_matrix
 
@@ -198,40 +201,22 @@ class PersistentService:
 
 class ObjectMappingNode:
     def __init__(self):
-        p = lambda name, default: rospy.get_param('~' + name, default)  # noqa: E731
-        self.cloud_topic = p('cloud_topic', '/hsrb/head_rgbd_sensor/depth_registered/rectified_points')
-        self.camera_frame = p('camera_frame', 'head_rgbd_sensor_rgb_frame')
-        self.map_frame = p('map_frame', 'map')
-        self.detection_mode = p('detection_mode', 'service')
-        self.detect_service = p('detect_service', '/yolo/detect')
-        self.detect_timeout = float(p('detect_timeout', 8.0))
-        self.boxes_topic = p('boxes_topic', '/yolo/bounding_boxes')
-        self.tf_timeout = float(p('tf_timeout', 0.5))
-        self.max_range = float(p('max_range', 10.0))
-        self.estimator = p('estimator', 'cluster')
-        self.ignore_labels = set(p('ignore_labels', ['person']))
-        self.max_index_service = p('max_index_service', '/database/get_max_index')
-        self.store_service = p('store_service', '/database/store')
-        self.store_timeout = float(p('store_timeout', 10.0))
-        self.params = lifting.LiftParams(
-            max_layers=int(p('max_layers', 3)), lying_factor=float(p('lying_factor', 7.0)),
-            lying_height=float(p('lying_height', 0.05)), box_shrink=float(p('box_shrink', 0.1)),
-            cluster_gap=float(p('cluster_gap', 0.04)),
-            extent_percentile=float(p('extent_percentile', 5.0)), min_points=int(p('min_points', 10)),
-            support_tolerance=float(p('support_tolerance', 0.015)), max_points=int(p('max_points', 4000)),
-            min_fill=float(p('min_fill', 0.3)), class_sizes=bool(p('class_sizes', False)),
-            size_max_factor=float(p('size_max_factor', 1.5)), size_min_factor=float(p('size_min_factor', 0.25)),
-            inner_boxes=bool(p('inner_boxes', True)))
-        if self.estimator not in lifting.ESTIMATORS:
-            rospy.logerr('unknown estimator "%s" (one of: %s); using "cluster"',
-                         self.estimator, ', '.join(lifting.ESTIMATORS))
-            self.estimator = 'cluster'
-        if self.detection_mode not in ('service', 'topic'):
-            rospy.logerr('unknown detection_mode "%s" (service or topic); using "service"', self.detection_mode)
-            self.detection_mode = 'service'
-        if not 0 < self.max_range < 1e9:
-            rospy.logerr('max_range %r is not a positive number of metres; using 10.0', self.max_range)
-            self.max_range = 10.0
+        p = load_params(ObjectMappingParams, 'object_mapping')
+        self.cloud_topic = p.cloud_topic
+        self.camera_frame = p.camera_frame
+        self.map_frame = p.map_frame
+        self.detection_mode = p.detection_mode
+        self.detect_service = p.detect_service
+        self.detect_timeout = p.detect_timeout
+        self.boxes_topic = p.boxes_topic
+        self.tf_timeout = p.tf_timeout
+        self.max_range = p.max_range
+        self.estimator = p.estimator
+        self.exclude_classes = set(p.exclude_classes)
+        self.max_index_service = p.max_index_service
+        self.store_service = p.store_service
+        self.store_timeout = p.store_timeout
+        self.params = p.lift
 
         self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(30))
         self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
@@ -328,7 +313,7 @@ class ObjectMappingNode:
                 rospy.logdebug('object_mapping: cloud at %.3f: %d points beyond max_range %.1f m ignored',
                                stamp.to_sec(), far, self.max_range)
             stage('parse')
-            boxes = [b for b in self._detect(msg.header, rgb) if b.Class not in self.ignore_labels]
+            boxes = [b for b in self._detect(msg.header, rgb) if b.Class not in self.exclude_classes]
             stage('detect')
             map_from_camera = self._lookup(frame, stamp)
             stage('transform')
@@ -417,14 +402,7 @@ class ObjectMappingNode:
         return array
 
     def _publish_timing(self, header, message_id, stages):
-        t = StageTiming()
-        t.header.stamp = header.stamp
-        t.header.frame_id = header.frame_id
-        t.node = rospy.get_name()
-        t.message_id = int(message_id)
-        t.stages = [s[0] for s in stages]
-        t.ms = [float(s[1]) for s in stages]
-        self.timing_pub.publish(t)
+        self.timing_pub.publish(stage_timing(header.stamp, header.frame_id, message_id, stages))
 
 
 def main():

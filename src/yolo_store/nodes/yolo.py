@@ -14,21 +14,12 @@ import numpy as np
 import rospy
 
 from yolo_store.detection.detector import Detector, DetectorError, draw_detections
-from yolo_store.detection.models import DEFAULT_MODEL
+from yolo_store.node_params import YoloParams
+from yolo_store.nodes.params import load_params
 from yolo_store.conversions.image import ImageError, image_to_rgb, rgb_to_image
 from yolo_store.msg import BoundingBox, BoundingBoxes
 from yolo_store.srv import Detect, DetectResponse
 from sensor_msgs.msg import Image
-
-
-def _name_list(value, param):
-    if value in (None, '', []):
-        return []
-    if isinstance(value, str):  # "cup, bottle" from the command line
-        return [v.strip() for v in value.split(',') if v.strip()]
-    if isinstance(value, (list, tuple)):
-        return [str(v) for v in value]
-    raise DetectorError('~%s must be a list of class names, got %r' % (param, value))
 
 
 def boxes_message(detections, image_header):
@@ -46,17 +37,12 @@ def boxes_message(detections, image_header):
 
 class YoloNode:
     def __init__(self):
+        p = load_params(YoloParams, 'yolo')
         self.detector = Detector(
-            model=rospy.get_param('~model', DEFAULT_MODEL),
-            weights=rospy.get_param('~weights', '') or None,
-            names=rospy.get_param('~names', '') or None,
-            input_size=(int(rospy.get_param('~input_width', 416)), int(rospy.get_param('~input_height', 320))),
-            conf_threshold=float(rospy.get_param('~confidence_threshold', 0.35)),
-            nms_iou=float(rospy.get_param('~nms_iou', 0.45)),
-            cross_class_nms_iou=float(rospy.get_param('~cross_class_nms_iou', 0.7)),
-            threads=int(rospy.get_param('~threads', 2)),
-            classes=_name_list(rospy.get_param('~classes', []), 'classes'),
-            exclude_classes=_name_list(rospy.get_param('~exclude_classes', []), 'exclude_classes'))
+            model=p.model, weights=p.weights or None, names=p.names or None,
+            input_size=(p.input_width, p.input_height), conf_threshold=p.confidence_threshold,
+            nms_iou=p.nms_iou, cross_class_nms_iou=p.cross_class_nms_iou, threads=p.threads,
+            classes=list(p.classes), exclude_classes=list(p.exclude_classes))
         d = self.detector
         if d.input_size_note:
             rospy.logwarn('yolo: %s; ~input_width/~input_height are ignored', d.input_size_note)
@@ -72,7 +58,7 @@ class YoloNode:
         self.publisher = rospy.Publisher('~bounding_boxes', BoundingBoxes, queue_size=10)
         # The image with the boxes drawn (for RViz); drawn only while someone subscribes.
         self.image_publisher = rospy.Publisher('~detections_image', Image, queue_size=1)
-        topic = rospy.get_param('~image_topic', '')
+        topic = p.image_topic
         self.subscriber = None
         if topic:
             # queue of one and a large buffer: always work on the newest image
