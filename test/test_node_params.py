@@ -31,3 +31,13 @@ def test_a_bad_value_in_a_group_makes_object_map_exit_2(start_node):
     node = start_node('object_map_node', name='t_par_map2', params={'min_overlap': 2.0})
     assert exits(node) == 2, node.log()[-3000:]
     assert 'object_map: parameter min_overlap: min_overlap must be in (0, 1]' in node.log()
+
+
+def test_mongo_server_logs_an_unknown_key_and_stays_up_serving_nothing(start_node):
+    # respawn="true": exiting would only repeat the error, so it stays up (doc/database.md)
+    from helpers import wait_for
+    node = start_node('mongo_server', name='t_par_mongo', params={'check_period': 0.5})
+    wait_for(lambda: 'not serving' in node.log(), 30, what='mongo_server refusing its parameters')
+    assert ('mongo_server: parameter check_period: unknown parameter (did you mean check_period_s?); '
+            'not serving') in node.log()
+    assert node.running()

@@ -130,7 +130,7 @@ def _flatten(d, prefix=''):
     return out
 
 
-@pytest.mark.parametrize('node', sorted(NODES))
+@pytest.mark.parametrize('node', sorted(n for n in NODES if NODES[n][1]))
 def test_config_yaml_loads_and_agrees_with_the_defaults(node):
     cls, yaml_file, _ = NODES[node]
     with open(os.path.join(ROOT, yaml_file)) as f:

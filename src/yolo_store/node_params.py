@@ -97,6 +97,21 @@ class DatabaseParams:
 
 
 @dataclass
+class MongoServerParams:
+    """Node ``mongo_server`` (doc/database.md)."""
+    mongo: MongoParams = field(default_factory=MongoParams, metadata=FLAT)
+    environment: str = 'default'
+    data_dir: str = ''
+    engine: str = 'auto'
+    check_period_s: float = 1.0
+
+    def check(self):
+        if not self.check_period_s > 0:
+            raise ValueError('check_period_s must be > 0, got %r' % (self.check_period_s,))
+        return self
+
+
+@dataclass
 class ObjectMapParams:
     """Node ``object_map`` (doc/object_map.md; ``evidence`` and ``existence``: doc/queries.md);
     the fusion parameters (``FusionConfig``) are flat."""
@@ -136,10 +151,11 @@ class ObjectMapParams:
         return self
 
 
-# node name -> (its dataclass, its YAML file in config/, its doc page)
+# node name -> (its dataclass, its YAML file in config/ or None, its doc page)
 NODES = {
     'yolo': (YoloParams, 'config/detector.yaml', 'doc/detector.md'),
     'object_mapping': (ObjectMappingParams, 'config/object_mapping.yaml', 'doc/object_mapping.md'),
     'database': (DatabaseParams, 'config/database.yaml', 'doc/database.md'),
+    'mongo_server': (MongoServerParams, None, 'doc/database.md'),
     'object_map': (ObjectMapParams, 'config/object_map.yaml', 'doc/object_map.md'),
 }

@@ -17,7 +17,10 @@ import pymongo.errors
 import rospy
 
 from yolo_store.nodes.database import default_data_dir
-from yolo_store.storage.mongo_uri import mask_uri, resolve, ros_params
+from yolo_store.storage.mongo_uri import mask_uri, resolve
+from yolo_store.node_params import MongoServerParams
+from yolo_store.nodes.params import private_params
+from yolo_store.params import load
 from yolo_store.storage.local_server import (AuthenticationFailed, LocalServer, bind_host, is_supervisor, server_processes,
                                terminate, wait_ready)
 
@@ -27,11 +30,14 @@ MISSES_BEFORE_TAKEOVER = 3
 
 class MongoServerNode:
     def __init__(self):
-        uri, password_env, password_file = ros_params(rospy.get_param)
-        self.environment = rospy.get_param('~environment', 'default')
-        data_dir = rospy.get_param('~data_dir', '') or default_data_dir(self.environment)
-        engine = rospy.get_param('~engine', 'auto')
-        self.check_period_s = float(rospy.get_param('~check_period_s', 1.0))
+        # A ParamError is a ValueError: logged by main, the node stays up (respawn="true").
+        p = load(MongoServerParams, private_params(), 'mongo_server')
+        uri, password_env, password_file = (p.mongo.mongodb_uri, p.mongo.mongodb_password_env or '',
+                                            p.mongo.mongodb_password_file or '')
+        self.environment = p.environment
+        data_dir = p.data_dir or default_data_dir(self.environment)
+        engine = p.engine
+        self.check_period_s = p.check_period_s
         creds = resolve(uri, password_env, password_file)   # CredentialsError is a ValueError
         for warning in creds.warnings:
             rospy.logwarn('mongo_server: %s', warning)
