@@ -41,3 +41,9 @@ def test_mongo_server_logs_an_unknown_key_and_stays_up_serving_nothing(start_nod
     assert ('mongo_server: parameter check_period: unknown parameter (did you mean check_period_s?); '
             'not serving') in node.log()
     assert node.running()
+
+
+def test_an_unknown_key_makes_play_tum_exit_2(start_node):
+    node = start_node('play_tum', name='t_par_player', params={'data': '/nonexistent', 'max_frame': 3})
+    assert exits(node) == 2, node.log()[-3000:]
+    assert 'play_tum: parameter max_frame: unknown parameter (did you mean max_frames?)' in node.log()

@@ -10,6 +10,7 @@ against these defaults.
 """
 from dataclasses import dataclass, field
 
+from yolo_store.conversions.tum import TUM_CAMERA
 from yolo_store.detection.models import DEFAULT_MODEL
 from yolo_store.mapping import lifting
 from yolo_store.mapping.existence import EvidenceParams, ExistenceParams
@@ -151,6 +152,48 @@ class ObjectMapParams:
         return self
 
 
+@dataclass
+class PlayerParams:
+    """Node ``play_tum`` (doc/tools.md)."""
+    IGNORED = ('camera',)   # set by the player itself: the camera values it uses
+    data: str = ''
+    mode: str = 'lockstep'
+    rate: float = 1.0
+    max_frames: int = 0
+    start_frame: int = 0
+    map_frame: str = 'map'
+    camera_frame: str = CAMERA_FRAME
+    cloud_topic: str = CLOUD_TOPIC
+    image_topic: str = '/hsrb/head_rgbd_sensor/rgb/image_rect_color'
+    camera_info_topic: str = '/hsrb/head_rgbd_sensor/rgb/camera_info'
+    depth_image_topic: str = ''
+    timing_topic: str = '/yolo_store/timing'
+    depth_scale: float = TUM_CAMERA['depth_scale']
+    fx: float = TUM_CAMERA['fx']
+    fy: float = TUM_CAMERA['fy']
+    cx: float = TUM_CAMERA['cx']
+    cy: float = TUM_CAMERA['cy']
+    camera_override: dict = field(default_factory=dict)
+    max_pose_gap: float = 0.1
+    lockstep_timeout: float = 5.0
+    first_frame_timeout: float = 60.0
+    lockstep_node: str = 'object_mapping'
+    wait_for_subscribers: float = 30.0
+    min_subscribers: int = 1
+    publish_clock: bool = True
+    linger: float = 0.0
+    progress: bool = True
+    wait_for: list = field(default_factory=list)
+    wait_for_timeout: float = 120.0
+
+    def check(self):
+        if self.mode not in ('lockstep', 'realtime'):
+            raise ValueError('mode must be lockstep or realtime, got %r' % (self.mode,))
+        if not self.rate > 0:
+            raise ValueError('rate must be > 0, got %r' % (self.rate,))
+        return self
+
+
 # node name -> (its dataclass, its YAML file in config/ or None, its doc page)
 NODES = {
     'yolo': (YoloParams, 'config/detector.yaml', 'doc/detector.md'),
@@ -158,4 +201,5 @@ NODES = {
     'database': (DatabaseParams, 'config/database.yaml', 'doc/database.md'),
     'mongo_server': (MongoServerParams, None, 'doc/database.md'),
     'object_map': (ObjectMapParams, 'config/object_map.yaml', 'doc/object_map.md'),
+    'play_tum': (PlayerParams, 'config/player.yaml', 'doc/tools.md'),
 }

@@ -16,7 +16,9 @@ A field whose default is a dataclass is a group: a nested dict (e.g. ``evidence`
 loaded by the same rules.  With ``metadata={'flat': True}`` the group's fields are
 read from the same level as the outer dataclass's own (the fusion parameters of the
 ``object_map`` node are plain ``~`` parameters).  Keys starting with an underscore
-are ignored: none of ours does, and roslaunch/rosrun may set such private ones.
+are ignored: none of ours does, and roslaunch/rosrun may set such private ones; so are
+the keys in the dataclass's ``IGNORED`` (parameters the node sets itself, e.g. play_tum's
+``~camera``, there again when it is restarted).
 """
 import dataclasses
 import difflib
@@ -182,7 +184,7 @@ def load(cls, values, where, prefix=''):
         values = {}
     if not isinstance(values, dict):
         raise ParamError(where, prefix.rstrip('/'), 'must be a mapping of parameters, got %r' % (values,))
-    used = set()
+    used = set(getattr(cls, 'IGNORED', ()))   # keys the node sets itself (its outputs)
     kwargs = _kwargs(cls, values, where, prefix, used)
     known = names(cls)
     for key in sorted(values):

@@ -30,8 +30,9 @@ from yolo_store.conversions import tum
 from yolo_store.conversions.cloud import arrays_to_cloud, depth_to_xyz
 from yolo_store.conversions.image import depth_to_image, rgb_to_image
 from yolo_store.msg import StageTiming
+from yolo_store.node_params import PlayerParams
+from yolo_store.nodes.params import load_params
 
-MODES = ('lockstep', 'realtime')
 
 
 def camera_info(header, width, height, fx, fy, cx, cy):
@@ -92,43 +93,36 @@ def wait_until(deadline, sim_now, rate, stop=lambda: False, sleep=time.sleep, st
 
 class TumPlayerNode:
     def __init__(self):
-        p = lambda name, default: rospy.get_param('~' + name, default)  # noqa: E731
-        self.data = os.path.expanduser(str(p('data', '')))
-        self.mode = str(p('mode', 'lockstep'))
-        self.rate = float(p('rate', 1.0))
-        self.max_frames = int(p('max_frames', 0))
-        self.start_frame = int(p('start_frame', 0))
-        self.map_frame = str(p('map_frame', 'map'))
-        self.camera_frame = str(p('camera_frame', 'head_rgbd_sensor_rgb_frame'))
-        self.max_pose_gap = float(p('max_pose_gap', 0.1))
-        self.lockstep_timeout = float(p('lockstep_timeout', 5.0))
-        self.first_frame_timeout = float(p('first_frame_timeout', 60.0))
-        self.lockstep_node = str(p('lockstep_node', 'object_mapping')).strip('/')
-        self.wait_for_subscribers = float(p('wait_for_subscribers', 30.0))
-        self.min_subscribers = int(p('min_subscribers', 1))
-        self.wait_for = [str(n) for n in (p('wait_for', []) or [])]
-        self.wait_for_timeout = float(p('wait_for_timeout', 120.0))
-        self.publish_clock = bool(p('publish_clock', True))
-        self.linger = float(p('linger', 0.0))
-        self.progress = bool(p('progress', True))
-        cloud_topic = p('cloud_topic', '/hsrb/head_rgbd_sensor/depth_registered/rectified_points')
-        image_topic = p('image_topic', '/hsrb/head_rgbd_sensor/rgb/image_rect_color')
-        info_topic = p('camera_info_topic', '/hsrb/head_rgbd_sensor/rgb/camera_info')
-        depth_topic = p('depth_image_topic', '')
-        timing_topic = p('timing_topic', '/yolo_store/timing')
-
-        if self.mode not in MODES:
-            rospy.logwarn('play_tum: unknown mode "%s" (expected %s); using lockstep', self.mode, ' or '.join(MODES))
-            self.mode = 'lockstep'
-        if self.rate <= 0:
-            rospy.logwarn('play_tum: rate must be > 0, got %g; using 1.0', self.rate)
-            self.rate = 1.0
+        p = load_params(PlayerParams, 'play_tum')
+        self.data = os.path.expanduser(p.data)
+        self.mode = p.mode
+        self.rate = p.rate
+        self.max_frames = p.max_frames
+        self.start_frame = p.start_frame
+        self.map_frame = p.map_frame
+        self.camera_frame = p.camera_frame
+        self.max_pose_gap = p.max_pose_gap
+        self.lockstep_timeout = p.lockstep_timeout
+        self.first_frame_timeout = p.first_frame_timeout
+        self.lockstep_node = p.lockstep_node.strip('/')
+        self.wait_for_subscribers = p.wait_for_subscribers
+        self.min_subscribers = p.min_subscribers
+        self.wait_for = [str(n) for n in p.wait_for]
+        self.wait_for_timeout = p.wait_for_timeout
+        self.publish_clock = p.publish_clock
+        self.linger = p.linger
+        self.progress = p.progress
+        cloud_topic = p.cloud_topic
+        image_topic = p.image_topic
+        info_topic = p.camera_info_topic
+        depth_topic = p.depth_image_topic
+        timing_topic = p.timing_topic
 
         self.frames, self.poses, self.no_pose = self._load_sequence()
         # Depth scale and intrinsics: ~camera_override/<key> (the launch arguments) over the
         # sequence's camera.yaml over ~<key> (config/player.yaml).
         self.camera = tum.read_camera(
-            self.data, {k: p(k, v) for k, v in tum.TUM_CAMERA.items()}, p('camera_override', {}),
+            self.data, {k: getattr(p, k) for k in tum.CAMERA_KEYS}, p.camera_override,
             defaults_from='play_tum parameters ~depth_scale ~fx ~fy ~cx ~cy',
             overrides_from='play_tum parameter ~camera_override')
         self.depth_scale = self.camera['depth_scale']
