@@ -214,15 +214,14 @@ def test_bad_input_unusable_stored_map_and_a_late_database(start_node, mongo_ser
     maps.replace_all(fused.state_document(), fused.object_documents()[1:])
     mongo_server.kill()
 
-    # The node starts before the server is back, with one bad parameter.
-    params = dict(mongodb_uri=mongo_server.uri, poll_rate=5.0, weight_increment=-1, db_retry_s=0.5)
+    # The node starts before the server is back (a bad parameter stops it: test_node_params).
+    params = dict(mongodb_uri=mongo_server.uri, poll_rate=5.0, db_retry_s=0.5)
     remaps = {'/yolo_store/markers': '/t_map2/markers', '/yolo_store/pom_array': '/t_map2/pom_array'}
     node = start_node('object_map_node', name='t_map2', params=params, remaps=remaps)
     wait_for(lambda: 'not reachable' in node.log(), 30, what='the warning about the missing server')
     mongo_server.start()
     wait_for(lambda: 'through message_id %d' % top in node.log(), 60, what='the rebuilt map')
     log = node.log()
-    assert 'weight_increment must be > 0' in log
     assert 'stored map not usable' in log and 'interrupted save' in log
     assert 'skipping unreadable document' in log
     assert node.running()
