@@ -181,3 +181,31 @@ def test_every_parameter_is_documented_with_its_default(node):
     assert not missing, 'not documented in %s: %s' % (', '.join(pages), ', '.join(missing))
     wrong = {k: (rows[k], default[k]) for k in default if _plain(_parse(rows[k])) != default[k]}
     assert not wrong, 'documented default differs (doc, dataclass): %r' % wrong
+
+
+# node name in the launch files -> its key in NODES
+LAUNCH_NODES = {'yolo': 'yolo', 'object_mapping': 'object_mapping', 'database': 'database',
+                'object_map': 'object_map', 'play_tum': 'play_tum', 'mongo_server': 'mongo_server'}
+
+
+@pytest.mark.parametrize('launch', ['demo.launch', 'yolo_store.launch', 'detector.launch', 'database.launch'])
+def test_the_launch_files_give_every_node_only_parameters_it_knows(launch):
+    import subprocess
+    out = subprocess.run(['roslaunch', '--dump-params', os.path.join(ROOT, 'launch', launch), 'data:=/nowhere'],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=60)
+    assert out.returncode == 0, out.stdout
+    dumped = yaml.safe_load(out.stdout)
+    seen = 0
+    for name, node in LAUNCH_NODES.items():
+        values = {}
+        for key, value in dumped.items():
+            if key.startswith('/%s/' % name):
+                *groups, last = key[len(name) + 2:].split('/')
+                d = values
+                for g in groups:
+                    d = d.setdefault(g, {})
+                d[last] = value
+        if values:
+            P.load(NODES[node][0], values, node)   # raises ParamError naming the key
+            seen += 1
+    assert seen
