@@ -209,3 +209,8 @@ def test_the_launch_files_give_every_node_only_parameters_it_knows(launch):
             P.load(NODES[node][0], values, node)   # raises ParamError naming the key
             seen += 1
     assert seen
+
+
+def test_a_rule_added_since_keeps_the_fingerprint_while_off_and_changes_it_when_on():
+    assert FusionConfig(cut_views=False).fingerprint() == FINGERPRINT_BEFORE_RENAME
+    assert FusionConfig(cut_views=True).fingerprint() != FINGERPRINT_BEFORE_RENAME

@@ -68,6 +68,9 @@ class FusionConfigError(ValueError):
 # Old names of fields: the fingerprint keeps using them, so a stored map is not rebuilt
 # because of a rename, and the parameter loader names the new name for an old one.
 FINGERPRINT_NAMES = {'exclude_classes': 'excluded_classes'}
+# Fields added since maps were stored, with the value that behaves as before they existed:
+# at that value they stay out of the fingerprint, so a stored map is not rebuilt for them.
+FINGERPRINT_ADDED = {'cut_views': False}
 
 
 @dataclass
@@ -221,9 +224,10 @@ class FusionConfig:
         """A short hash of everything that changes the fused result.
 
         Not the marker scales: they change what is drawn, not the fused objects.  Fields
-        renamed since maps were stored go in under their old names (FINGERPRINT_NAMES)."""
+        renamed since maps were stored go in under their old names (FINGERPRINT_NAMES), fields
+        added since at their old behaviour not at all (FINGERPRINT_ADDED)."""
         d = {FINGERPRINT_NAMES.get(k, k): getattr(self, k) for k in self.__dataclass_fields__
-             if k != 'shape_scale'}
+             if k != 'shape_scale' and not (k in FINGERPRINT_ADDED and getattr(self, k) == FINGERPRINT_ADDED[k])}
         text = json.dumps(d, sort_keys=True, default=list)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
