@@ -16,6 +16,7 @@ add_message_files(FILES
   BoundingBoxes.msg
   Label.msg
   MapObject.msg
+  ObjectCount.msg
   StageTiming.msg
   pom_Array.msg
   pom_msg.msg
