@@ -11,3 +11,4 @@ threads: 2                    # onnxruntime threads
 classes: []                   # report only these classes (darknet or COCO spellings); [] = all
 exclude_classes: []           # never report these classes
 image_topic: ""               # subscribe to this image topic and publish ~bounding_boxes; "" = service only
+darknet_ros_names: false      # publish as darknet_ros does: ~bounding_boxes (darknet_ros_msgs types), ~found_object, ~detection_image

@@ -184,14 +184,16 @@ def test_every_parameter_is_documented_with_its_default(node):
 
 
 # node name in the launch files -> its key in NODES
-LAUNCH_NODES = {'yolo': 'yolo', 'object_mapping': 'object_mapping', 'database': 'database',
+LAUNCH_NODES = {'yolo': 'yolo', 'darknet_ros': 'yolo', 'object_mapping': 'object_mapping', 'database': 'database',
                 'object_map': 'object_map', 'play_tum': 'play_tum', 'mongo_server': 'mongo_server'}
 
 
-@pytest.mark.parametrize('launch', ['demo.launch', 'yolo_store.launch', 'detector.launch', 'database.launch'])
+@pytest.mark.parametrize('launch', ['demo.launch', 'yolo_store.launch', 'detector.launch', 'database.launch',
+                                    'darknet_ros.launch', 'detector.launch darknet_ros_names:=true'])
 def test_the_launch_files_give_every_node_only_parameters_it_knows(launch):
     import subprocess
-    out = subprocess.run(['roslaunch', '--dump-params', os.path.join(ROOT, 'launch', launch), 'data:=/nowhere'],
+    name, *args = launch.split()
+    out = subprocess.run(['roslaunch', '--dump-params', os.path.join(ROOT, 'launch', name), 'data:=/nowhere'] + args,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=60)
     assert out.returncode == 0, out.stdout
     dumped = yaml.safe_load(out.stdout)

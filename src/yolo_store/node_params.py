@@ -37,6 +37,7 @@ class YoloParams:
     classes: list = field(default_factory=list)
     exclude_classes: list = field(default_factory=list)
     image_topic: str = ''
+    darknet_ros_names: bool = False
 
     def check(self):
         for name in ('classes', 'exclude_classes'):

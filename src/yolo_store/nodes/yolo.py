@@ -6,6 +6,11 @@ set it also subscribes to that image topic and publishes ``~bounding_boxes``
 detected image is published there with its boxes drawn. Boxes always carry the image's stamp and frame
 (``header``) and the image header (``image_header``), never the time of detection,
 so downstream tf lookups use the time the image was taken.
+
+With ``~darknet_ros_names`` (started as node ``darknet_ros``) it publishes what darknet_ros
+publishes instead: ``~bounding_boxes`` (darknet_ros_msgs/BoundingBoxes) only for images
+with boxes, ``~found_object`` (darknet_ros_msgs/ObjectCount) for every image of
+``~image_topic``, and ``~detection_image`` (latched) in place of ``~detections_image``.
 """
 import threading
 import time
@@ -16,6 +21,7 @@ import rospy
 from yolo_store.detection.detector import Detector, DetectorError, draw_detections
 from yolo_store.node_params import YoloParams
 from yolo_store.nodes.params import load_params
+from yolo_store.conversions.darknet_ros import DarknetBoundingBoxes, DarknetObjectCount, as_darknet, object_count
 from yolo_store.conversions.image import ImageError, image_to_rgb, rgb_to_image
 from yolo_store.msg import BoundingBox, BoundingBoxes
 from yolo_store.srv import Detect, DetectResponse
@@ -55,9 +61,17 @@ class YoloNode:
         self.count = 0
         self.count_lock = threading.Lock()
         self.service = rospy.Service('~detect', Detect, self.on_detect)
-        self.publisher = rospy.Publisher('~bounding_boxes', BoundingBoxes, queue_size=10)
-        # The image with the boxes drawn (for RViz); drawn only while someone subscribes.
-        self.image_publisher = rospy.Publisher('~detections_image', Image, queue_size=1)
+        self.darknet_ros = p.darknet_ros_names
+        self.count_publisher = None
+        if self.darknet_ros:
+            # darknet_ros's topics and types (same md5sums as ours), so its clients work unchanged
+            self.publisher = rospy.Publisher('~bounding_boxes', DarknetBoundingBoxes, queue_size=10)
+            self.count_publisher = rospy.Publisher('~found_object', DarknetObjectCount, queue_size=10)
+            self.image_publisher = rospy.Publisher('~detection_image', Image, queue_size=1, latch=True)
+        else:
+            self.publisher = rospy.Publisher('~bounding_boxes', BoundingBoxes, queue_size=10)
+            # The image with the boxes drawn (for RViz); drawn only while someone subscribes.
+            self.image_publisher = rospy.Publisher('~detections_image', Image, queue_size=1)
         topic = p.image_topic
         self.subscriber = None
         if topic:
@@ -65,6 +79,10 @@ class YoloNode:
             self.subscriber = rospy.Subscriber(topic, Image, self.on_image, queue_size=1, buff_size=2 ** 24)
             rospy.loginfo('yolo: detecting on %s, boxes on %s', self.subscriber.resolved_name,
                           self.publisher.resolved_name)
+        elif self.darknet_ros:
+            rospy.logwarn('yolo: ~darknet_ros_names is set but ~image_topic is not: nothing is published '
+                          'on %s and %s, only %s answers', self.publisher.resolved_name,
+                          self.count_publisher.resolved_name, self.service.resolved_name)
         rospy.loginfo('yolo: serving %s', self.service.resolved_name)
 
     def _run(self, image):
@@ -89,7 +107,14 @@ class YoloNode:
 
     def on_image(self, image):
         try:
-            self.publisher.publish(self._run(image))
+            boxes = self._run(image)
+            if self.darknet_ros:
+                # as darknet_ros: the count for every image, the boxes only when there are some
+                self.count_publisher.publish(object_count(image.header, len(boxes.bounding_boxes)))
+                if boxes.bounding_boxes:
+                    self.publisher.publish(as_darknet(boxes))
+            else:
+                self.publisher.publish(boxes)
         except (ImageError, DetectorError) as e:
             rospy.logwarn_throttle(5.0, 'yolo: image on %s skipped: %s' % (self.subscriber.resolved_name, e))
 
