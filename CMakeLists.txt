@@ -67,7 +67,7 @@ if(CATKIN_ENABLE_TESTING)
   # The rostest nodes (test/nodes) are never installed: they get only the devel-space
   # wrapper that catkin_install_python would make (shebang PYTHON_EXECUTABLE), which
   # rostest and the tests' start_node find under the package's libexec directory.
-  foreach(node database_rostest detector_rostest fixed_detector)
+  foreach(node darknet_ros_publisher database_rostest detector_rostest fixed_detector)
     set(PYTHON_SCRIPT ${PROJECT_SOURCE_DIR}/test/nodes/${node})
     configure_file(${catkin_EXTRAS_DIR}/templates/script.py.in
       ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION}/${node} @ONLY)
