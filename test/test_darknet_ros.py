@@ -18,7 +18,8 @@ import rospy
 from sensor_msgs.msg import Image, PointCloud2
 
 from helpers import REPO, service_provider, wait_for
-from test_object_mapping_node import BLEACH_BOX, header, lifted, milk_scene, static_transform
+from test_object_mapping_node import (BLEACH_BOX, Rig, header, lifted, milk_scene, start_database,
+                                       static_transform)
 from test_lifting_real import check_on_object
 from yolo_store.conversions.cloud import arrays_to_cloud
 from yolo_store.conversions.darknet_ros import (MD5SUMS, DarknetBoundingBox, DarknetBoundingBoxes,
@@ -233,3 +234,42 @@ def test_darknet_ros_launch_maps_the_boxes_of_a_darknet_ros_publisher(start_node
             s.unregister()
         cloud_pub.unregister()
         launch.stop()
+
+
+def test_topic_mode_on_a_darknet_ros_publisher_skips_an_image_without_boxes_at_once(start_node, rospy_node,
+                                                                                    mongo_server, tmp_path):
+    ns = '/t_drs'
+    xyz, rgb, m, obj = milk_scene()
+    static_transform(rospy_node, 'map', 't_drs_cam', m)
+    start_database(start_node, rospy_node, mongo_server, tmp_path, ns)
+    # This process is darknet_ros: boxes under darknet_ros_msgs' type, only for images with boxes.
+    boxes_pub = rospy.Publisher(ns + '/darknet_ros/bounding_boxes', DarknetBoundingBoxes, queue_size=10)
+    rig = Rig(ns)
+    # a detect_timeout far longer than the test waits: skipping must not wait for it
+    node = start_node('object_mapping_node', name=ns + '/object_mapping', remaps=rig.remaps(),
+                      params=rig.params(detection_mode='topic', boxes_topic=ns + '/darknet_ros/bounding_boxes',
+                                        detect_timeout=120.0))
+    rig.connected(node)
+    try:
+        wait_for(lambda: boxes_pub.get_num_connections() > 0, 20, what='the mapping node to subscribe to the boxes')
+        boxes = DarknetBoundingBoxes()
+        boxes.header = header(0.5, 'detection')
+        boxes.image_header = header(401.0, 't_drs_cam')
+        boxes.bounding_boxes.append(DarknetBoundingBox(probability=0.9, xmin=BLEACH_BOX[0], ymin=BLEACH_BOX[1],
+                                                       xmax=BLEACH_BOX[2], ymax=BLEACH_BOX[3], id=39,
+                                                       Class='bottle'))
+        boxes_pub.publish(boxes)       # the image of 400 had no boxes: darknet_ros sent nothing for it
+        timing = rig.send(arrays_to_cloud(xyz, rgb, header(400.0, 't_drs_cam')), node, timeout=30)
+        assert 'skipped' in timing.stages
+        wait_for(lambda: 'no BoundingBoxes with image_header.stamp 400.000 on %s/darknet_ros/bounding_boxes: '
+                         'boxes of a later image (401.000) came first' % ns in node.log(), 10, what='the warning')
+        timing = rig.send(arrays_to_cloud(xyz, rgb, header(401.0, 't_drs_cam')), node, timeout=30)
+        assert 'skipped' not in timing.stages, node.log()[-3000:]
+        wait_for(lambda: rig.arrays, 10, what='the pom_Array of 401')
+        (bottle,) = rig.arrays[-1].msgs
+        assert rig.arrays[-1].header.stamp.to_sec() == 401.0 and bottle.label.name == 'bottle'
+        check_on_object(lifted(bottle), obj)
+        assert node.running()
+    finally:
+        boxes_pub.unregister()
+        rig.close()

@@ -351,6 +351,16 @@ class ObjectMappingNode:
             deadline = time.monotonic() + self.detect_timeout
             with self._boxes_cond:
                 while key not in self._boxes:
+                    later = [k for k in self._boxes if k > key]
+                    if later:
+                        # Boxes come in image order, so none will come for this image: darknet_ros
+                        # publishes none for an image without detections, or skipped it while busy.
+                        raise CloudSkipped('no BoundingBoxes with image_header.stamp %.3f on %s: boxes of a '
+                                           'later image (%.3f) came first, none will come for this one '
+                                           '(a detector that publishes no message for an image without '
+                                           'boxes, or that skipped it)'
+                                           % (header.stamp.to_sec(), rospy.resolve_name(self.boxes_topic),
+                                              min(later) * 1e-9))
                     left = deadline - time.monotonic()
                     if left <= 0 or rospy.is_shutdown():
                         raise CloudSkipped('no BoundingBoxes with image_header.stamp %.3f on %s within %.1f s'
