@@ -9,13 +9,13 @@ import subprocess
 import threading
 
 import cv2
-import genmsg
-import genmsg.msg_loader
+import genpy.dynamic
 import numpy as np
 import pytest
 import rosgraph
 import rospy
 from sensor_msgs.msg import Image, PointCloud2
+from std_msgs.msg import Header
 
 from helpers import REPO, service_provider, wait_for
 from test_object_mapping_node import (BLEACH_BOX, Rig, header, lifted, milk_scene, start_database,
@@ -39,29 +39,22 @@ DARKNET_ROS_MSGS = {
 }
 
 
-def darknet_ros_md5sums(tmp_path):
-    """md5sum of each darknet_ros_msgs type, as genmsg computes it from the .msg files."""
-    folder = tmp_path / 'darknet_ros_msgs' / 'msg'
-    folder.mkdir(parents=True)
-    for name, text in DARKNET_ROS_MSGS.items():
-        (folder / (name + '.msg')).write_text(text)
-    import std_msgs
-    from catkin.find_in_workspaces import find_in_workspaces
-    std = find_in_workspaces(['share'], project='std_msgs', path='msg', first_match_only=True)
-    assert std, 'std_msgs .msg files not found (%s)' % std_msgs.__file__
-    search = {'darknet_ros_msgs': [str(folder)], 'std_msgs': std}
-    context = genmsg.MsgContext.create_default()
-    out = {}
-    for name in DARKNET_ROS_MSGS:
-        spec = genmsg.msg_loader.load_msg_by_type(context, 'darknet_ros_msgs/' + name, search)
-        genmsg.msg_loader.load_depends(context, spec, search)
-        out[name] = genmsg.compute_md5(context, spec)
-    return out
+def darknet_ros_classes():
+    """darknet_ros_msgs' classes as genpy builds them from the definitions (as rosbag does for a
+    recorded type): its md5sums, and what a darknet_ros client in Python would decode with."""
+    sep = '=' * 80 + '\n'
+    header = 'MSG: std_msgs/Header\n' + Header._full_text
+    box = 'MSG: darknet_ros_msgs/BoundingBox\n' + DARKNET_ROS_MSGS['BoundingBox']
+    classes = genpy.dynamic.generate_dynamic('darknet_ros_msgs/BoundingBoxes', DARKNET_ROS_MSGS['BoundingBoxes'] +
+                                             sep + header + '\n' + sep + box)
+    classes.update(genpy.dynamic.generate_dynamic('darknet_ros_msgs/ObjectCount', DARKNET_ROS_MSGS['ObjectCount'] +
+                                                  sep + header))
+    return {name: classes['darknet_ros_msgs/' + name] for name in DARKNET_ROS_MSGS}
 
 
 @pytest.mark.unit
-def test_our_messages_have_the_md5sums_of_darknet_ros_msgs(tmp_path):
-    theirs = darknet_ros_md5sums(tmp_path)
+def test_our_messages_have_the_md5sums_of_darknet_ros_msgs():
+    theirs = {name: cls._md5sum for name, cls in darknet_ros_classes().items()}
     assert theirs == MD5SUMS
     ours = {'BoundingBox': BoundingBox, 'BoundingBoxes': BoundingBoxes, 'ObjectCount': ObjectCount}
     assert {n: c._md5sum for n, c in ours.items()} == theirs
@@ -81,9 +74,11 @@ def test_darknet_ros_types_serialize_as_ours():
                                                    Class='bottle'))
     buf = io.BytesIO()
     boxes.serialize(buf)
-    back = BoundingBoxes().deserialize(buf.getvalue())
-    assert back.image_header.stamp == rospy.Time(7, 8)
-    assert [(b.Class, b.id, b.xmin, b.ymax, b.probability) for b in back.bounding_boxes] == [('bottle', 39, 1, 4, 0.5)]
+    for cls in (BoundingBoxes, darknet_ros_classes()['BoundingBoxes']):
+        back = cls().deserialize(buf.getvalue())
+        assert back.image_header.stamp == rospy.Time(7, 8)
+        assert [(b.Class, b.id, b.xmin, b.ymax, b.probability) for b in back.bounding_boxes] == \
+            [('bottle', 39, 1, 4, 0.5)]
     # ObjectCount.count is an int8: more boxes than it holds are counted as its maximum
     assert object_count(boxes.image_header, 3).count == 3 and object_count(boxes.image_header, 500).count == 127
 
@@ -117,9 +112,10 @@ def test_detector_started_as_darknet_ros_publishes_its_topics_and_types(start_no
                 got[key].append(msg)
         return on
 
-    # Subscribed with yolo_store's types: the md5sums agree, so they connect to darknet_ros_msgs publishers.
+    # The boxes with yolo_store's type (the md5sums agree), the count with darknet_ros_msgs' own
+    # class, as a darknet_ros client has it.
     subs = [rospy.Subscriber(ns + '/bounding_boxes', BoundingBoxes, keep('boxes')),
-            rospy.Subscriber(ns + '/found_object', ObjectCount, keep('count')),
+            rospy.Subscriber(ns + '/found_object', darknet_ros_classes()['ObjectCount'], keep('count')),
             rospy.Subscriber(ns + '/detection_image', Image, keep('image'))]
     pub = rospy.Publisher('/t_drn/camera', Image, queue_size=10)
     try:
@@ -211,7 +207,8 @@ def test_darknet_ros_launch_maps_the_boxes_of_a_darknet_ros_publisher(start_node
         assert rostopic_type(boxes_topic) == 'darknet_ros_msgs/BoundingBoxes'
         for i, stamp in enumerate((300.0, 301.0)):
             cloud_pub.publish(arrays_to_cloud(xyz, rgb, header(stamp, 't_dr_cam')))
-            wait_for(lambda: len(timings) > i, 30, what='timing of cloud %.0f (log: %s)' % (stamp, launch.log()[-3000:]))
+            wait_for(lambda: len(timings) > i, 30,
+                     what='timing of cloud %.0f (log: %s)' % (stamp, launch.log()[-3000:]))
             assert 'skipped' not in timings[i].stages, launch.log()[-3000:]
         wait_for(lambda: len(arrays) == 2, 10, what='both pom_Arrays')
         # stored in MongoDB (the mongodb_store format), each with the bottle on the object
@@ -251,7 +248,8 @@ def test_topic_mode_on_a_darknet_ros_publisher_skips_an_image_without_boxes_at_o
                                         detect_timeout=120.0))
     rig.connected(node)
     try:
-        wait_for(lambda: boxes_pub.get_num_connections() > 0, 20, what='the mapping node to subscribe to the boxes')
+        wait_for(lambda: boxes_pub.get_num_connections() > 0, 20,
+                 what='the mapping node to subscribe to the boxes')
         boxes = DarknetBoundingBoxes()
         boxes.header = header(0.5, 'detection')
         boxes.image_header = header(401.0, 't_drs_cam')
