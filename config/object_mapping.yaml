@@ -13,6 +13,7 @@ exclude_classes: [person]      # classes never lifted to 3D (boxes of them are d
 max_index_service: /database/get_max_index
 store_service: /database/store
 store_timeout: 10.0            # s to wait for the database's acknowledgement
+pipelined: true                # detect the next cloud while the previous one is lifted and stored
 # lifting
 max_layers: 3                  # spiral rings searched around a NaN pixel
 lying_factor: 7.0              # height < width / lying_factor -> lying object

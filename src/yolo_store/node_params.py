@@ -63,6 +63,7 @@ class ObjectMappingParams:
     max_index_service: str = '/database/get_max_index'
     store_service: str = '/database/store'
     store_timeout: float = 10.0
+    pipelined: bool = True
     lift: lifting.LiftParams = field(default_factory=lifting.LiftParams, metadata=FLAT)
 
     def check(self):

@@ -1,12 +1,13 @@
 """Object mapping node ``object_mapping``: organized colour cloud + YOLO boxes -> 3D
 boxes in the map frame (a pom_Array per cloud), stored through the database node.
 
-One cloud at a time: parse, detect (Detect service or BoundingBoxes topic), tf2
-lookup of map <- cloud frame at the cloud's stamp, lift the boxes
-(``yolo_store.mapping.lifting``), take GetMaxIndex + 1 as message id, store through
-``/database/store`` and wait for the acknowledgement, then publish the stored
-array.  Clouds arriving meanwhile are dropped except the newest.  Every cloud
-received gets a StageTiming message, skipped ones with a ``skipped`` stage.
+The processing is ``yolo_store.mapping.pipeline`` (no ROS): parse, detect, lift, store,
+detection of the next cloud overlapping lifting and storing of the previous one
+(``~pipelined``).  This node gives it the detector (Detect service or BoundingBoxes
+topic), the tf2 lookup of map <- cloud frame at the cloud's stamp and the database
+(GetMaxIndex + 1 as message id, ``/database/store``, answered once durable), and
+publishes each stored array.  Every cloud received gets a StageTiming message, skipped
+and dropped ones with a ``skipped`` stage.
 """
 import ast
 import re
@@ -15,16 +16,15 @@ import socket
 import threading
 import time
 
-import numpy as np
 import rospy
 import tf2_ros
 from sensor_msgs.msg import PointCloud2
 
 from yolo_store.mapping import lifting
-from yolo_store.conversions.cloud import CloudError, cloud_to_arrays, limit_range
-from yolo_store.detection.labels import canonical_label
+from yolo_store.mapping.pipeline import (CloudMapper, CloudSkipped, MapperConfig, MappingPipeline,  # noqa: F401
+                                         build_pom_array, drop_implausible)
 from yolo_store.conversions.image import rgb_to_image
-from yolo_store.msg import BoundingBoxes, Label, StageTiming, pom_Array, pom_msg
+from yolo_store.msg import BoundingBoxes, StageTiming, pom_Array
 from yolo_store.node_params import ObjectMappingParams
 from yolo_store.nodes.params import load_params
 from yolo_store.nodes.timing_recorder import stage_timing
@@ -32,64 +32,11 @@ from yolo_store.srv import Detect, GetMaxIndex, StorePomArray
 from yolo_store.conversions.transforms import transform_to_matrix
 
 NODE_NAME = 'object_mapping'
+_LOG = {'debug': rospy.logdebug, 'info': rospy.loginfo, 'warn': rospy.logwarn, 'error': rospy.logerr}
 
 
-class CloudSkipped(Exception):
-    """The cloud cannot be processed; the text says why."""
-
-
-def build_pom_array(results, boxes, header, map_frame, message_id=0):
-    """pom_Array of the successfully lifted boxes.
-
-    results: lifting.Lifted per box; boxes: the detector's BoundingBox per box
-    (label and probability); header: the cloud's header (its stamp is used).
-    """
-    array = pom_Array()
-    array.header.stamp = header.stamp
-    array.header.frame_id = map_frame
-    array.message_id = int(message_id)
-    for r, b in zip(results, boxes):
-        if not r.ok:
-            continue
-        m = pom_msg()
-        m.header.stamp = header.stamp
-        m.header.frame_id = map_frame
-        m.element_id = len(array.msgs)
-        m.label = Label(name=b.Class, confidence=float(b.probability))
-        m.x, m.y, m.z = (float(v) for v in r.centre)
-        m.lx, m.ly, m.lz = (float(v) for v in r.size)
-        array.msgs.append(m)
-    return array
-
-
-def drop_implausible(result, camera, max_range):
-    """Mark a lifted box that must not reach the map as dropped; True when it was.
-
-    Dropped: a centre or size that is not finite, or a centre farther than
-    ``max_range`` m from ``camera`` (the camera's position in the map frame).  The
-    cloud's points beyond max_range are masked before lifting (``cloud.limit_range``);
-    this catches what an estimate makes of the rest (its centre is pushed back along
-    the view, so an object at the range's edge can end up beyond it).
-    """
-    if not result.ok:
-        return False
-    centre = np.asarray(result.centre, dtype=float)
-    size = np.asarray(result.size, dtype=float)
-
-    def text(v):
-        return '(%s)' % ', '.join('%.3g' % x for x in v.ravel())
-
-    with np.errstate(over='ignore', invalid='ignore'):
-        if centre.shape != (3,) or not np.isfinite(centre).all():
-            result.reason = 'centre %s is not finite' % text(centre)
-        elif size.shape != (3,) or not np.isfinite(size).all():
-            result.reason = 'size %s is not finite' % text(size)
-        else:
-            distance = float(np.linalg.norm(centre - np.asarray(camera, dtype=float)))
-            if not distance <= max_range:
-                result.reason = 'centre %s is %.3g m from the camera, beyond max_range %.1f m' % (
-                    text(centre), distance, max_range)
-    return not result.ok
+def log(level, text):
+    _LOG[level]('object_mapping: ' + text)
 
 
 def call_with_timeout(proxy, timeout, *args):
@@ -217,6 +164,7 @@ class ObjectMappingNode:
         self.store_service = p.store_service
         self.store_timeout = p.store_timeout
         self.params = p.lift
+        self.pipelined = p.pipelined
 
         self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(30))
         self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
@@ -231,10 +179,12 @@ class ObjectMappingNode:
         if self.detection_mode == 'topic':
             rospy.Subscriber(self.boxes_topic, BoundingBoxes, self._on_boxes, queue_size=20)
 
-        self._cond = threading.Condition()
-        self._pending = None               # newest cloud waiting for the worker
-        self._worker = threading.Thread(target=self._work, name='object_mapping', daemon=True)
-        self._worker.start()
+        self.mapper = CloudMapper(
+            MapperConfig(map_frame=self.map_frame, camera_frame=self.camera_frame, max_range=self.max_range,
+                         estimator=self.estimator, exclude_classes=frozenset(self.exclude_classes), lift=self.params),
+            self._detect, self._lookup, self._store, log)
+        self.pipeline = MappingPipeline(self.mapper, self._report, pipelined=self.pipelined, log=log)
+        rospy.on_shutdown(self.pipeline.close)
         rospy.Subscriber(self.cloud_topic, PointCloud2, self._on_cloud, queue_size=2, buff_size=2 ** 24)
         rospy.loginfo('object_mapping: clouds from %s, detection by %s %s, estimator "%s", map frame "%s"',
                       rospy.resolve_name(self.cloud_topic), self.detection_mode,
@@ -244,13 +194,7 @@ class ObjectMappingNode:
     # ------------------------------------------------------------ input
 
     def _on_cloud(self, msg):
-        with self._cond:
-            dropped, self._pending = self._pending, msg
-            self._cond.notify()
-        if dropped is not None:
-            rospy.logwarn('object_mapping: dropped cloud at %.3f (a newer one arrived while busy)',
-                          dropped.header.stamp.to_sec())
-            self._publish_timing(dropped.header, 0, [('skipped', 0.0)])
+        self.pipeline.submit(msg)
 
     def _on_boxes(self, msg):
         with self._boxes_cond:
@@ -259,91 +203,21 @@ class ObjectMappingNode:
                 del self._boxes[min(self._boxes)]
             self._boxes_cond.notify_all()
 
-    def _work(self):
-        while not rospy.is_shutdown():
-            with self._cond:
-                while self._pending is None and not rospy.is_shutdown():
-                    self._cond.wait(0.2)
-                msg, self._pending = self._pending, None
-            if msg is not None:
-                try:
-                    self.process(msg)
-                except Exception as e:  # never let one cloud stop the node
-                    rospy.logerr('object_mapping: cloud at %.3f failed: %s: %s',
-                                 msg.header.stamp.to_sec(), type(e).__name__, e)
-                    self._publish_timing(msg.header, 0, [('skipped', 0.0)])
-
     # ------------------------------------------------------------ processing
 
     def process(self, msg):
-        """Process one cloud: returns the stored pom_Array or None when skipped."""
-        stages = []
-        t_start = time.perf_counter()
-        t = t_start
+        """Process one cloud start to end: returns the stored pom_Array or None when skipped."""
+        outcome = self.mapper.process(msg)
+        self._report(outcome)
+        return outcome.array
 
-        def stage(name):
-            nonlocal t
-            now = time.perf_counter()
-            stages.append((name, (now - t) * 1e3))
-            t = now
-
-        stamp = msg.header.stamp
-        frame = msg.header.frame_id or self.camera_frame
-        try:
-            if stamp.is_zero():
-                # tf2 reads time 0 as "the latest transform": a pose from another moment
-                raise CloudSkipped('cloud has stamp 0 (unset): the camera pose when it was taken cannot be '
-                                   'looked up, and the latest transform would be a stale pose')
-            try:
-                xyz, rgb = cloud_to_arrays(msg, need_color=True)
-            except CloudError as e:
-                raise CloudSkipped(str(e))
-            valid, absurd, far = limit_range(xyz, self.max_range)
-            if not valid.any():
-                if absurd or far:
-                    raise CloudSkipped('cloud has no valid points within max_range %.1f m (of its %d x %d points '
-                                       '%d are infinite or absurd, %d farther, the rest NaN)'
-                                       % (self.max_range, msg.width, msg.height, absurd, far))
-                raise CloudSkipped('cloud has no valid points (all %d x %d points are NaN)'
-                                   % (msg.width, msg.height))
-            if absurd:
-                rospy.logwarn('object_mapping: cloud at %.3f has %d points with infinite or absurd coordinates '
-                              '(beyond 1e19 m); they are ignored', stamp.to_sec(), absurd)
-            if far:
-                rospy.logdebug('object_mapping: cloud at %.3f: %d points beyond max_range %.1f m ignored',
-                               stamp.to_sec(), far, self.max_range)
-            stage('parse')
-            boxes = [b for b in self._detect(msg.header, rgb) if b.Class not in self.exclude_classes]
-            stage('detect')
-            map_from_camera = self._lookup(frame, stamp)
-            stage('transform')
-            corners = [(b.xmin, b.ymin, b.xmax, b.ymax) for b in boxes]
-            results = lifting.lift_boxes(xyz, corners, map_from_camera, self.estimator, self.params, valid,
-                                         [canonical_label(b.Class) for b in boxes])
-            for b, r in zip(boxes, results):
-                if r.note:
-                    rospy.logwarn('object_mapping: %s box: %s', b.Class, r.note)
-                if drop_implausible(r, map_from_camera[:3, 3], self.max_range) or r.bad_box:
-                    rospy.logwarn('object_mapping: dropped %s box (%.2f): %s', b.Class, b.probability, r.reason)
-                elif not r.ok:   # a real box whose object the cloud does not show: no 3D box
-                    rospy.loginfo('object_mapping: no 3D box for %s box (%.2f): %s', b.Class, b.probability, r.reason)
-            array = build_pom_array(results, boxes, msg.header, self.map_frame)
-            stage('lift')
-            array = self._store(array)
-            stage('store')
-        except CloudSkipped as e:
-            rospy.logwarn('object_mapping: skipped cloud at %.3f (frame "%s"): %s', stamp.to_sec(), frame, e)
-            stage('skipped')
-            stages.append(('total', (time.perf_counter() - t_start) * 1e3))
-            self._publish_timing(msg.header, 0, stages)
-            return None
-        self.array_pub.publish(array)
-        stages.append(('total', (time.perf_counter() - t_start) * 1e3))
-        self._publish_timing(msg.header, array.message_id, stages)
-        rospy.loginfo('object_mapping: cloud at %.3f: %d boxes -> %d stored as message %d (%s)',
-                      stamp.to_sec(), len(boxes), len(array.msgs), array.message_id,
-                      ', '.join('%s %.1f ms' % s for s in stages))
-        return array
+    def _report(self, outcome):
+        if outcome.array is not None:
+            self.array_pub.publish(outcome.array)
+            rospy.loginfo('object_mapping: cloud at %.3f: %d boxes -> %d stored as message %d (%s)',
+                          outcome.header.stamp.to_sec(), outcome.boxes, len(outcome.array.msgs),
+                          outcome.array.message_id, ', '.join('%s %.1f ms' % s for s in outcome.stages))
+        self._publish_timing(outcome.header, outcome.message_id, outcome.stages)
 
     def _detect(self, header, rgb):
         if self.detection_mode == 'topic':
