@@ -23,6 +23,7 @@ max_pose_gap: 0.1         # s; frames farther than this from ground-truth sample
 lockstep_timeout: 5.0     # s to wait for a frame's timing message before going on
 first_frame_timeout: 60.0 # s for the first frame (detector start-up)
 lockstep_node: object_mapping  # only timing messages of this node count (the map node reports too); "" = any
+frames_in_flight: 2       # lock-step: frames published and not yet acknowledged (1: one at a time)
 wait_for_subscribers: 30.0  # s to wait for min_subscribers cloud subscribers before the first frame (0: don't)
 min_subscribers: 1        # e.g. 2 with rosbag record beside the mapping node
 publish_clock: true

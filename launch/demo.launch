@@ -9,6 +9,8 @@
   <arg name="mode" default="lockstep" doc="lockstep or realtime"/>
   <arg name="rate" default="1.0"/>
   <arg name="max_frames" default="0" doc="0 = the whole sequence"/>
+  <arg name="frames_in_flight" default="2" doc="lock-step: frames published and not yet stored (1: one at a time)"/>
+  <arg name="pipelined" default="true" doc="object mapping: detect the next cloud while the previous one is stored"/>
   <arg name="rviz" default="false"/>
   <arg name="wait_for" default="[/yolo/detect, /database/store, /database/get_max_index, /object_map/get_objects]"
        doc="services or topics the player waits for before the first frame"/>
@@ -34,6 +36,7 @@
     <arg name="cloud_topic" value="$(arg cloud_topic)"/>
     <arg name="camera_frame" value="$(arg camera_frame)"/>
     <arg name="rviz" value="$(arg rviz)"/>
+    <arg name="pipelined" value="$(arg pipelined)"/>
   </include>
 
   <node pkg="yolo_store" type="play_tum" name="play_tum" output="screen">
@@ -42,6 +45,7 @@
     <param name="mode" value="$(arg mode)"/>
     <param name="rate" value="$(arg rate)"/>
     <param name="max_frames" value="$(arg max_frames)"/>
+    <param name="frames_in_flight" value="$(arg frames_in_flight)"/>
     <param name="cloud_topic" value="$(arg cloud_topic)"/>
     <param name="camera_frame" value="$(arg camera_frame)"/>
     <param if="$(eval arg('depth_scale') != '')" name="camera_override/depth_scale" value="$(arg depth_scale)"/>

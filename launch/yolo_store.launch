@@ -11,6 +11,7 @@
   <arg name="camera_frame" default="head_rgbd_sensor_rgb_frame"/>
   <arg name="map_frame" default="map"/>
   <arg name="rviz" default="false"/>
+  <arg name="pipelined" default="true" doc="object mapping: detect the next cloud while the previous one is stored"/>
 
   <include file="$(find yolo_store)/launch/database.launch">
     <arg name="environment" value="$(arg environment)"/>
@@ -27,6 +28,7 @@
     <param name="cloud_topic" value="$(arg cloud_topic)"/>
     <param name="camera_frame" value="$(arg camera_frame)"/>
     <param name="map_frame" value="$(arg map_frame)"/>
+    <param name="pipelined" value="$(arg pipelined)"/>
   </node>
 
   <node pkg="yolo_store" type="object_map_node" name="object_map" output="screen">

@@ -34,7 +34,8 @@ class Pipeline:
         return {'/yolo_store/timing': self.ns + '/timing', '/yolo_store/pom_array': self.ns + '/pom_array',
                 '/yolo_store/markers': self.ns + '/markers'}
 
-    def start(self, run=0):
+    def start(self, run=0, **mapping_params):
+        """Start the nodes; ``mapping_params`` override the mapping node's config."""
         ns = self.ns
         db = config('database.yaml')
         db.update(mongodb_uri=self.uri, spool_path=str(self.tmp / ('%s_%d.spool' % (ns.strip('/'), run))))
@@ -42,6 +43,7 @@ class Pipeline:
         mapping.update(cloud_topic=ns + '/cloud', camera_frame=self.camera_frame, map_frame='map',
                        detect_service=ns + '/yolo/detect', store_service=ns + '/database/store',
                        max_index_service=ns + '/database/get_max_index')
+        mapping.update(mapping_params)
         fusion = config('object_map.yaml')
         fusion.update(mongodb_uri=self.uri, map_frame='map', poll_rate=5.0)
         self.nodes = [

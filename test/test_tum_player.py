@@ -84,7 +84,7 @@ def test_lockstep_frames_match_the_recording(rospy_node, start_node):
     cap = Capture(rospy, ns, 'test_player_lock')
     timing = rospy.Publisher(ns + '/timing', StageTiming, queue_size=10)
     player = start_node('play_tum', name='test_player_lock', params=player_params(
-        ns, data, max_frames=4, lockstep_timeout=30.0, camera_frame='test_player_cam_lock'))
+        ns, data, max_frames=4, lockstep_timeout=30.0, camera_frame='test_player_cam_lock', frames_in_flight=1))
     try:
         for i, f in enumerate(frames):
             key = rospy.Time.from_sec(f.stamp).to_nsec()
@@ -133,6 +133,58 @@ def test_lockstep_frames_match_the_recording(rospy_node, start_node):
     finally:
         cap.close()
     assert 'done: 4 frames published' in player.log()
+
+
+def test_lockstep_keeps_frames_in_flight_unacknowledged_never_more(rospy_node, start_node):
+    """frames_in_flight 2: after the first frame (alone: start-up), the next one goes out
+    before the previous one is acknowledged, but never a third; in order, none lost."""
+    rospy = rospy_node
+    from sensor_msgs.msg import PointCloud2
+    from yolo_store.msg import StageTiming
+    ns = '/test_player_flight'
+    data = shared_data('tum_fr1_desk')
+    frames = tum.read_frames(data)[:6]
+    keys = [rospy.Time.from_sec(f.stamp).to_nsec() for f in frames]
+    lock = threading.Lock()
+    arrivals, acked, unacked_at_arrival = [], [], []
+
+    def on_cloud(m):
+        with lock:
+            arrivals.append(m.header.stamp.to_nsec())
+            unacked_at_arrival.append(len(arrivals) - len(acked))
+
+    cap = Capture(rospy, ns, 'test_player_flight')
+    sub = rospy.Subscriber(ns + '/cloud', PointCloud2, on_cloud, queue_size=100, buff_size=2 ** 26)
+    timing = rospy.Publisher(ns + '/timing', StageTiming, queue_size=10)
+    player = start_node('play_tum', name='test_player_flight', params=player_params(
+        ns, data, max_frames=len(frames), lockstep_timeout=30.0, camera_frame='test_player_cam_flight',
+        frames_in_flight=2, min_subscribers=2))
+
+    def ack(key):
+        with lock:
+            acked.append(key)
+        msg = StageTiming(node='object_mapping', stages=['total'], ms=[1.0])
+        msg.header.stamp = rospy.Time(nsecs=key)
+        timing.publish(msg)
+
+    try:
+        wait_for(lambda: timing.get_num_connections() > 0, 20, what='the player to subscribe to the timing topic')
+        wait_for(lambda: arrivals, 30, what='the first frame')
+        ack(arrivals[0])
+        # Acknowledge the oldest frame only once two are out: the player must not wait for it
+        # before sending the second (else this stalls), nor send a third before it.
+        while len(acked) < len(frames):
+            n = len(acked)
+            wait_for(lambda: len(arrivals) - n >= 2 or len(arrivals) == len(frames), 30,
+                     what='frame %d out before frame %d is acknowledged' % (n + 1, n))
+            ack(arrivals[n])
+        wait_for(lambda: cap.done is True, 20, what='the player to report done')
+    finally:
+        sub.unregister()
+        cap.close()
+    assert arrivals == keys
+    assert max(unacked_at_arrival) == 2 and unacked_at_arrival[0] == 1
+    assert 'done: %d frames published' % len(frames) in player.log() and '0 lock-step timeouts' in player.log()
 
 
 def test_tf_lookup_at_the_cloud_stamp(rospy_node, start_node):

@@ -179,6 +179,7 @@ class PlayerParams:
     lockstep_timeout: float = 5.0
     first_frame_timeout: float = 60.0
     lockstep_node: str = 'object_mapping'
+    frames_in_flight: int = 2
     wait_for_subscribers: float = 30.0
     min_subscribers: int = 1
     publish_clock: bool = True
@@ -192,6 +193,8 @@ class PlayerParams:
             raise ValueError('mode must be lockstep or realtime, got %r' % (self.mode,))
         if not self.rate > 0:
             raise ValueError('rate must be > 0, got %r' % (self.rate,))
+        if self.frames_in_flight < 1:
+            raise ValueError('frames_in_flight must be >= 1, got %r' % (self.frames_in_flight,))
         return self
 
 

@@ -7,11 +7,12 @@ the RGB image, optionally the depth image, and the organized ``x y z rgb``
 PointCloud2 (NaN where depth is 0) in the camera's optical frame.
 
 Modes: ``realtime`` (the sequence's own pace times ``rate``; a slow consumer
-drops frames, as with a real camera) and ``lockstep`` (the next frame only
-after a ``yolo_store/StageTiming`` with the current frame's stamp arrived on
-the timing topic, i.e. the mapping node has stored it; with a timeout, so a
-lost frame never stalls the replay).
+drops frames, as with a real camera) and ``lockstep`` (at most ``frames_in_flight``
+frames published whose ``yolo_store/StageTiming`` has not arrived on the timing
+topic, i.e. that the mapping node has not stored yet; with a timeout, so a lost
+frame never stalls the replay).
 """
+import collections
 import os
 import sys
 import threading
@@ -105,6 +106,7 @@ class TumPlayerNode:
         self.lockstep_timeout = p.lockstep_timeout
         self.first_frame_timeout = p.first_frame_timeout
         self.lockstep_node = p.lockstep_node.strip('/')
+        self.frames_in_flight = p.frames_in_flight
         self.wait_for_subscribers = p.wait_for_subscribers
         self.min_subscribers = p.min_subscribers
         self.wait_for = [str(n) for n in p.wait_for]
@@ -272,6 +274,14 @@ class TumPlayerNode:
             self._acked.discard(key)
             return True
 
+    def _await(self, i, stamp, first):
+        """Wait for frame i's acknowledgement; a timeout is counted and logged."""
+        timeout = self.first_frame_timeout if first else self.lockstep_timeout
+        if not self._wait_ack(stamp, timeout):
+            self.timeouts += 1
+            rospy.logwarn('play_tum: no timing for frame %d (stamp %.6f) on the timing topic within '
+                          '%.1f s; going on', i, stamp.to_sec(), timeout)
+
     def _wait_providers(self):
         """Wait until every name in ~wait_for is an advertised service or a published topic."""
         if not self.wait_for:
@@ -363,6 +373,7 @@ class TumPlayerNode:
         self._publish_tf(0)
         time.sleep(0.1)
         t0 = time.monotonic()
+        in_flight = collections.deque()   # lock-step: (index, stamp, first) published, not yet acknowledged
         for i in range(len(stamps)):
             item = frames.get()
             if item is StopIteration or rospy.is_shutdown():
@@ -379,12 +390,13 @@ class TumPlayerNode:
             self._publish_tf(i + 1)
             self.published += 1
             if self.mode == 'lockstep':
-                timeout = self.first_frame_timeout if self.published == 1 else self.lockstep_timeout
-                if not self._wait_ack(stamp, timeout):
-                    self.timeouts += 1
-                    rospy.logwarn('play_tum: no timing for frame %d (stamp %.6f) on the timing topic within '
-                                  '%.1f s; going on', i, stamps[i], timeout)
+                in_flight.append((i, stamp, self.published == 1))
+                # The first frame alone: the nodes warm up on it (first_frame_timeout).
+                while in_flight and (len(in_flight) >= self.frames_in_flight or self.published == 1):
+                    self._await(*in_flight.popleft())
             self._show_progress(self.published, t0)
+        while in_flight:
+            self._await(*in_flight.popleft())
         elapsed = time.monotonic() - t0
         self._show_progress(self.published, t0, final=True)
         rospy.loginfo('play_tum: done: %d frames published in %.1f s (%.1f fps), %d without a ground-truth '
