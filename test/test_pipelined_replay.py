@@ -33,6 +33,7 @@ def replay(rospy, start_node, mongo_server, tmp_path, ns, pipelined, frames_in_f
                            frames_in_flight=frames_in_flight)
         log = player.log()
         assert 'done: %d frames published' % FRAMES in log and '0 lock-step timeouts' in log, log
+        assert '0 acknowledged as skipped by object_mapping' in log, log
         wait_for(lambda: len(timings) == FRAMES and len(published) == FRAMES, 20,
                  what='%d timings and arrays (%s)' % (FRAMES, pipe.logs()))
         player.stop()

@@ -147,11 +147,14 @@ def test_lockstep_keeps_frames_in_flight_unacknowledged_never_more(rospy_node, s
     keys = [rospy.Time.from_sec(f.stamp).to_nsec() for f in frames]
     lock = threading.Lock()
     arrivals, acked, unacked_at_arrival = [], [], []
+    fourth = threading.Event()
 
     def on_cloud(m):
         with lock:
             arrivals.append(m.header.stamp.to_nsec())
             unacked_at_arrival.append(len(arrivals) - len(acked))
+            if len(arrivals) == 4:
+                fourth.set()
 
     cap = Capture(rospy, ns, 'test_player_flight')
     sub = rospy.Subscriber(ns + '/cloud', PointCloud2, on_cloud, queue_size=100, buff_size=2 ** 26)
@@ -177,6 +180,8 @@ def test_lockstep_keeps_frames_in_flight_unacknowledged_never_more(rospy_node, s
             n = len(acked)
             wait_for(lambda: len(arrivals) - n >= 2 or len(arrivals) == len(frames), 30,
                      what='frame %d out before frame %d is acknowledged' % (n + 1, n))
+            if n == 1:   # frames 1 and 2 out, unacknowledged: frame 3 must not follow (it would within ms)
+                assert not fourth.wait(1.5), 'frame 3 published with frames 1 and 2 unacknowledged'
             ack(arrivals[n])
         wait_for(lambda: cap.done is True, 20, what='the player to report done')
     finally:

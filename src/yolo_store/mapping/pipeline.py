@@ -15,8 +15,9 @@ detector, newest wins: a cloud it replaces is reported as dropped and counted.  
 the halves one detected cloud waits for the store thread, never dropped; the detect
 thread takes the next cloud only when that place is free, and the store thread takes
 them in the order they were detected, so arrays are stored, and outcomes reported, in
-the order of the clouds.  So three clouds (in the store, detected, waiting) are taken
-without a drop: a producer with at most three unacknowledged clouds loses none.
+the order of the clouds.  A producer that sends the next cloud only while at most one
+of its clouds is not yet reported (the lock-step player's ``frames_in_flight`` 2) loses
+none: that one is in the store, detected or being detected, never waiting.
 """
 import collections
 import threading

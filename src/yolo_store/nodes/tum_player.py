@@ -158,6 +158,7 @@ class TumPlayerNode:
         self._tty = sys.stderr.isatty()
         self.published = 0
         self.timeouts = 0
+        self.not_mapped = 0     # frames acknowledged with a skipped stage: not in the map
 
     # ------------------------------------------------------------------ loading
     def _load_sequence(self):
@@ -260,6 +261,8 @@ class TumPlayerNode:
             return
         with self._ack_cv:
             self._acked.add(msg.header.stamp.to_nsec())
+            if 'skipped' in msg.stages:
+                self.not_mapped += 1
             self._ack_cv.notify_all()
 
     def _wait_ack(self, stamp, timeout):
@@ -400,8 +403,10 @@ class TumPlayerNode:
         elapsed = time.monotonic() - t0
         self._show_progress(self.published, t0, final=True)
         rospy.loginfo('play_tum: done: %d frames published in %.1f s (%.1f fps), %d without a ground-truth '
-                      'pose skipped, %d lock-step timeouts', self.published, elapsed,
-                      self.published / elapsed if elapsed > 0 else 0.0, self.no_pose, self.timeouts)
+                      'pose skipped, %d lock-step timeouts%s', self.published, elapsed,
+                      self.published / elapsed if elapsed > 0 else 0.0, self.no_pose, self.timeouts,
+                      ', %d acknowledged as skipped by %s' % (self.not_mapped, self.lockstep_node or 'a node')
+                      if self.mode == 'lockstep' else '')
         # After the last frame the clock runs on in real time, so timers of other nodes keep firing.
         self._set_clock(self._sim_now(), float('inf'))
         self.pub_done.publish(Bool(True))
