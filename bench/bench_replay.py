@@ -2,9 +2,12 @@
 """replay_fps_lockstep: fr1/desk through the whole real pipeline (launch/demo.launch: local
 database server, database node, detector, object mapping, map node, sequence player in
 lock-step on simulated time), frames per second from the first to the last frame's timing
-message. Also prints the median per stage and the wall time of the run.
+message: pipelined (the mapping node detects the next cloud while the previous one is
+stored, the player keeps ``frames_in_flight`` frames unacknowledged) and, in the same run,
+serial (one cloud at a time, one frame in flight): replay_fps_serial and the ratio
+replay_speedup_vs_serial.  Also the median per stage (pipelined) and the wall time.
 
-    python3 bench/bench_replay.py [--data DIR] [--frames N]
+    python3 bench/bench_replay.py [--data DIR] [--frames N] [--frames-in-flight K] [--no-serial]
 """
 import argparse
 import os
@@ -18,15 +21,8 @@ import time
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument('--data', default=os.path.join(REPO, '..', 'shared', 'data', 'tum_fr1_desk'))
-    ap.add_argument('--frames', type=int, default=0, help='0 = the whole sequence')
-    args = ap.parse_args()
-    data = os.path.abspath(args.data)
-    if not os.path.isdir(data):
-        sys.exit('bench_replay: no sequence at %s' % data)
-
+def replay(data, frames, pipelined, frames_in_flight):
+    """One run of demo.launch on a fresh master and database: (fps, frames, stages, wall s)."""
     from yolo_store.storage.local_server import free_port
     home = tempfile.mkdtemp(prefix='bench_replay_')
     master_port, db_port = free_port(), free_port()
@@ -36,8 +32,9 @@ def main():
     start = time.monotonic()
     launch = subprocess.Popen(
         ['roslaunch', '-p', str(master_port), 'yolo_store', 'demo.launch', 'data:=' + data,
-         'mongodb_uri:=mongodb://127.0.0.1:%d/?directConnection=true' % db_port, 'max_frames:=%d' % args.frames,
-         'environment:=bench'], stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+         'mongodb_uri:=mongodb://127.0.0.1:%d/?directConnection=true' % db_port, 'max_frames:=%d' % frames,
+         'environment:=bench', 'pipelined:=%s' % str(pipelined).lower(), 'frames_in_flight:=%d' % frames_in_flight],
+        stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     try:
         import rosgraph
         import rospy
@@ -56,24 +53,18 @@ def main():
             for name, ms in zip(msg.stages, msg.ms):
                 stages.setdefault(name, []).append(ms)
 
-        rospy.Subscriber('/yolo_store/timing', StageTiming, on_timing, queue_size=1000)
-        rospy.Subscriber('/play_tum/done', Bool, lambda m: done.append(m.data), queue_size=1)
+        subs = [rospy.Subscriber('/yolo_store/timing', StageTiming, on_timing, queue_size=1000),
+                rospy.Subscriber('/play_tum/done', Bool, lambda m: done.append(m.data), queue_size=1)]
         deadline = time.monotonic() + 1800
         while not done and time.monotonic() < deadline and launch.poll() is None:
             time.sleep(0.2)
         time.sleep(1.0)
+        for s in subs:
+            s.unregister()
         wall = time.monotonic() - start
         if len(arrivals) < 2:
             sys.exit('bench_replay: no timing messages (see %s/launch.log)' % home)
-        import numpy as np
-        fps = (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
-        print('replay_fps_lockstep: %.2f' % fps)
-        print('replay_frames: %d' % len(arrivals))
-        print('replay_skipped: %d' % len(stages.get('skipped', [])))
-        for name in ('parse', 'detect', 'transform', 'lift', 'store', 'total'):
-            if name in stages:
-                print('replay_%s_ms_median: %.1f' % (name, float(np.median(stages[name]))))
-        print('replay_wall_s: %.1f' % wall)
+        return (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]), len(arrivals), stages, wall
     finally:
         os.killpg(launch.pid, signal.SIGINT)
         try:
@@ -84,7 +75,61 @@ def main():
         shutil.rmtree(home, ignore_errors=True)
 
 
+def run_child(args, pipelined, in_flight):
+    """One replay in a child process (a process holds one ROS node, of one master): its figures."""
+    cmd = [sys.executable, os.path.abspath(__file__), '--data', args.data, '--frames', str(args.frames),
+           '--frames-in-flight', str(in_flight), '--child', 'pipelined' if pipelined else 'serial']
+    out = subprocess.run(cmd, stdout=subprocess.PIPE, text=True)
+    if out.returncode != 0:
+        sys.exit('bench_replay: the %s run failed (exit %d)' % (cmd[-1], out.returncode))
+    return dict(line.split(': ', 1) for line in out.stdout.splitlines() if ': ' in line)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument('--data', default=os.path.join(REPO, '..', 'shared', 'data', 'tum_fr1_desk'))
+    ap.add_argument('--frames', type=int, default=0, help='0 = the whole sequence')
+    ap.add_argument('--frames-in-flight', type=int, default=0, help="0 = the player's default")
+    ap.add_argument('--no-serial', action='store_true', help='only the pipelined run')
+    ap.add_argument('--child', choices=('pipelined', 'serial'), help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    args.data = os.path.abspath(args.data)
+    if not os.path.isdir(args.data):
+        sys.exit('bench_replay: no sequence at %s' % args.data)
+    if args.child:
+        import numpy as np
+        fps, frames, stages, wall = replay(args.data, args.frames, args.child == 'pipelined', args.frames_in_flight)
+        print('fps: %.2f' % fps)
+        print('frames: %d' % frames)
+        print('skipped: %d' % len(stages.get('skipped', [])))
+        for name in ('parse', 'detect', 'transform', 'lift', 'store', 'total'):
+            if name in stages:
+                print('%s_ms_median: %.1f' % (name, float(np.median(stages[name]))))
+        print('wall_s: %.1f' % wall)
+        return
+    from yolo_store.node_params import PlayerParams
+    in_flight = args.frames_in_flight or PlayerParams().frames_in_flight
+    piped = run_child(args, True, in_flight)
+    print('replay_fps_lockstep: %s' % piped['fps'])
+    print('replay_frames: %s' % piped['frames'])
+    print('replay_frames_in_flight: %d' % in_flight)
+    print('replay_skipped: %s' % piped['skipped'])
+    for name in ('parse', 'detect', 'transform', 'lift', 'store', 'total'):
+        if name + '_ms_median' in piped:
+            print('replay_%s_ms_median: %s' % (name, piped[name + '_ms_median']))
+    print('replay_wall_s: %s' % piped['wall_s'])
+    if not args.no_serial:
+        serial = run_child(args, False, 1)
+        print('replay_fps_serial: %s' % serial['fps'])
+        print('replay_skipped_serial: %s' % serial['skipped'])
+        print('replay_speedup_vs_serial: %.2f' % (float(piped['fps']) / float(serial['fps'])))
+    sys.stdout.flush()
+
+
 if __name__ == '__main__':
-    import benchdoc
-    with benchdoc.recorded('replay', 'bench_replay.py', title='Replay'):
+    if '--child' in sys.argv:
         main()
+    else:
+        import benchdoc
+        with benchdoc.recorded('replay', 'bench_replay.py', title='Replay'):
+            main()
