@@ -64,6 +64,7 @@ class ObjectMappingParams:
     max_index_service: str = '/database/get_max_index'
     store_service: str = '/database/store'
     store_timeout: float = 10.0
+    pipelined: bool = True
     lift: lifting.LiftParams = field(default_factory=lifting.LiftParams, metadata=FLAT)
 
     def check(self):
@@ -179,6 +180,7 @@ class PlayerParams:
     lockstep_timeout: float = 5.0
     first_frame_timeout: float = 60.0
     lockstep_node: str = 'object_mapping'
+    frames_in_flight: int = 2
     wait_for_subscribers: float = 30.0
     min_subscribers: int = 1
     publish_clock: bool = True
@@ -192,6 +194,8 @@ class PlayerParams:
             raise ValueError('mode must be lockstep or realtime, got %r' % (self.mode,))
         if not self.rate > 0:
             raise ValueError('rate must be > 0, got %r' % (self.rate,))
+        if self.frames_in_flight < 1:
+            raise ValueError('frames_in_flight must be >= 1, got %r' % (self.frames_in_flight,))
         return self
 
 
