@@ -4,10 +4,11 @@ database: message_store            # database of the message history (mongodb_st
 collection: message_store          # collection of the stored pom_Arrays
 objects_collection: objects        # fused objects + map state (same server); deleted ones go to objects_Trash
 persist: true                      # keep the fused map in objects_collection (restart without re-reading the history)
-rebuild: false                     # true: ignore the stored map, fuse the whole history again and rewrite objects_collection
+rebuild: false                     # true: ignore the stored map, fuse the history again (from the newest checkpoint) and rewrite objects_collection
 poll_rate: 2.0                     # Hz; the map also wakes on every /yolo_store/pom_array
 publish_rate: 1.0                  # Hz; the latched MarkerArray is re-published at this rate
 max_arrays_per_update: 2000        # arrays fused before the map is saved and published (a rebuild goes on at once)
+checkpoint_every: 5000             # messages between checkpoints of a map fused from the history alone (a rebuild starts at the newest); 0: none
 db_retry_s: 2.0                    # s between tries while the database is away
 # Fusion (thesis Section 5.3)
 confidence_threshold: 0.35         # boxes below this detector confidence are ignored

@@ -127,6 +127,7 @@ class ObjectMapParams:
     poll_rate: float = 2.0
     publish_rate: float = 1.0
     max_arrays_per_update: int = 2000
+    checkpoint_every: int = 5000
     db_retry_s: float = 2.0
     fusion: FusionConfig = field(default_factory=FusionConfig, metadata=FLAT)
     include_unconfirmed: bool = False
@@ -149,6 +150,8 @@ class ObjectMapParams:
                 raise ValueError('%s must be > 0, got %r' % (name, getattr(self, name)))
         if self.max_arrays_per_update < 1:
             raise ValueError('max_arrays_per_update must be >= 1, got %r' % (self.max_arrays_per_update,))
+        if self.checkpoint_every < 0:
+            raise ValueError('checkpoint_every must be >= 0 (0: no checkpoints), got %r' % (self.checkpoint_every,))
         return self
 
 

@@ -19,6 +19,14 @@ Moved and removed objects: the node hands a compact frame of every cloud to
 evidence and the cloud negative evidence where an object's place is seen empty
 (``persistence.evidence_step``). What left the map (deleted, cleared, seen empty) is
 replayed when the map is rebuilt from the history (``_replay_forgotten``).
+
+Checkpoints: while the map is fused from the history alone (no cloud has given evidence
+since it was started empty), every ``checkpoint_every`` messages a copy of it is stored
+(``ObjectStore.save_checkpoint``), taken right after it fused that message and before the
+removals recorded at that message are replayed.  A rebuild starts from the newest
+checkpoint fused with the same fusion parameters from the same history, and replays the
+removals from that message on: the map it gives is the one a rebuild of the whole
+history gives, and it reads only the messages after the checkpoint.
 """
 import collections
 import logging
@@ -27,7 +35,7 @@ import time
 
 import pymongo.errors
 
-from yolo_store.mapping.fusion import FusedMap, FusedObject, UpdateResult
+from yolo_store.mapping.fusion import STATE_VERSION, FusedMap, FusedObject, UpdateResult
 from yolo_store.mapping.existence import FrameBuffer, ExistenceTracker, evidence_step
 from yolo_store.mapping.query import QueryError, find_by_id, run_query
 from yolo_store.storage.mongo_uri import short_error
@@ -88,7 +96,7 @@ class UpdateReport:
 class ObjectMap:
     def __init__(self, config, history, object_store, tracker=None, frames=None, persist=True, rebuild=False,
                  max_arrays_per_update=2000, retry_s=2.0, include_unconfirmed=False, known_labels=(),
-                 trash_name='objects_Trash', log=None):
+                 trash_name='objects_Trash', log=None, checkpoint_every=5000):
         self.config = config
         self.history = history          # ArrayHistory: the stored pom_Arrays
         self.object_store = object_store      # ObjectStore: the fused objects
@@ -101,6 +109,7 @@ class ObjectMap:
         self.include_unconfirmed = include_unconfirmed
         self.known_labels = list(known_labels)
         self.trash_name = trash_name
+        self.checkpoint_every = int(checkpoint_every)   # 0: none written, none used
         self.log = log or logging.getLogger('yolo_store.mapping.object_map')
 
         self.lock = threading.RLock()   # held by the update thread while it changes the map
@@ -118,6 +127,12 @@ class ObjectMap:
         self._status = 'not started'    # why not ready, for not_ready_message()
         self._load_progress = None      # (objects read, objects in the stored map)
         self._throttled = {}
+        # Fused from the history alone since the map was empty (no cloud evidence): a
+        # checkpoint of it is what a rebuild would have at that message.
+        self._history_only = True
+        self._removed_log = []          # what a checkpoint keeps of the objects replayed as seen empty
+        self._last_checkpoint = 0       # message_id of the newest checkpoint (taken or found)
+        self.checkpoint_used = None     # message_id of the checkpoint the map was rebuilt from
 
     # ---- readiness -------------------------------------------------------------------
     @property
@@ -181,6 +196,17 @@ class ObjectMap:
         # A rebuild replays all that left the map; a stored map has let go of it, and only
         # what left after it was saved (an interrupted save) is still to replay.
         after = fused.last_message_id if fused is not None else 0
+        if fused is None and self.checkpoint_every > 0:
+            found = self._until_db_answers(lambda: [self._read_checkpoint(history_top)], stop)
+            if found is None:
+                return False
+            if found[0] is not None:
+                # Removals recorded at the checkpoint's message come after it was taken.
+                after = found[0].last_message_id - 1
+        elif fused is not None:
+            found = self._until_db_answers(lambda: [self._read_history_only(state)], stop)
+            if found is None:
+                return False
         forgotten = self._until_db_answers(lambda: self.object_store.load_forgotten(after), stop)
         if forgotten is None:
             return False
@@ -196,6 +222,79 @@ class ObjectMap:
                       % (len(fused), fused.last_message_id, self.object_store.db.name,
                          self.object_store.collection.name))
         return True
+
+    def _read_checkpoint(self, history_top):
+        """The map of the newest usable checkpoint, put in place to fuse on from (None when
+        there is none: the whole history is fused)."""
+        def usable(header):
+            if header.get('version') != STATE_VERSION:
+                return 'format version %r, expected %d' % (header.get('version'), STATE_VERSION)
+            if header.get('config') != self.config.fingerprint():
+                return 'fused with other fusion parameters'
+            at = int(header['checkpoint'])
+            if at > history_top:
+                return 'the history ends at message_id %d' % history_top
+            doc = self.history.find_by_id(at, {'_id': 1})
+            if doc is None or doc['_id'] != header.get('history_document'):
+                return 'the history was replaced since'
+            return ''
+        found, skipped = self.object_store.load_checkpoint(usable)
+        for at, why in skipped:
+            self.log.warning('checkpoint at message_id %d not used: %s' % (at, why))
+        if found is None:
+            self.log.info('no usable checkpoint; fusing the whole message history')
+            return None
+        header, docs, removed = found
+        try:
+            fused = FusedMap.from_documents(self.config, header, docs)
+            marked = {int(r['doc']['object_id']): dict(doc=r['doc'], removed_at=float(r['removed_at']),
+                                                       belief=float(r['belief']), through=0, record=False)
+                      for r in removed}
+        except (ValueError, KeyError, TypeError) as e:
+            self.log.warning('checkpoint at message_id %s not usable (%s); fusing the whole message history'
+                             % (header.get('checkpoint'), e))
+            return None
+        with self.lock:
+            self.fused = fused
+            self.tracker.restore(docs)
+        self._marked_removed.update(marked)     # written again by the rewrite of the stored map
+        self._removed_log = list(removed)
+        self._last_checkpoint = self.checkpoint_used = fused.last_message_id
+        self.log.info('rebuilding from the checkpoint at message_id %d (%d objects); fusing the history after it'
+                      % (fused.last_message_id, len(fused)))
+        return fused
+
+    def _read_history_only(self, state):
+        """A stored map fused from the history alone goes on writing checkpoints: what
+        they keep of its removed objects, and where the newest one is."""
+        self._history_only = bool(state.get('history_only'))
+        if not self._history_only or self.checkpoint_every <= 0:
+            return
+        self._last_checkpoint = self.object_store.newest_checkpoint()
+        self._removed_log = [dict(doc={k: v for k, v in d.items() if k not in ('_id', '_meta', 'kind')},
+                                  removed_at=d.get('removed_at', 0.0), belief=d.get('belief', 0.0))
+                             for d in self.object_store.load_removed()]
+
+    def _take_checkpoint(self):
+        """A copy of the map as it is now (call with ``lock`` held), to be written by
+        ``_write_checkpoint``."""
+        self._last_checkpoint = self.fused.last_message_id
+        objects = [dict(self.fused.object_document(o.id), **self.tracker.document_fields(o))
+                   for o in self.fused.objects()]
+        return self.fused.state_document(), objects, list(self._removed_log)
+
+    def _write_checkpoint(self, checkpoint):
+        state, objects, removed = checkpoint
+        try:
+            # Which stored document the checkpoint was fused through: a replaced history
+            # has another one under that message_id.
+            doc = self.history.find_by_id(state['last_message_id'], {'_id': 1})
+            if doc is None:
+                return
+            self.object_store.save_checkpoint(dict(state, history_document=doc['_id']), objects, removed)
+        except DB_ERRORS as e:
+            self._warn_throttled('checkpoint', 10, 'could not write the checkpoint at message_id %d (%s)'
+                                 % (state['last_message_id'], short_error(e)))
 
     def _on_load_progress(self, read, total):
         self._load_progress = (read, total)
@@ -213,8 +312,12 @@ class ObjectMap:
         return None
 
     def _retire_forgotten(self):
+        """The history was replaced: its trash entries are not replayed, its checkpoints go."""
         self._forgotten = []
+        self._removed_log = []
+        self._last_checkpoint = 0
         try:
+            self.object_store.drop_checkpoints()
             self.object_store.retire_forgotten()
         except DB_ERRORS as e:
             self.log.warning('could not mark the trash entries of the old history (%s)' % short_error(e))
@@ -295,15 +398,22 @@ class ObjectMap:
                     self._rewrite = self.persist
                     self._marked_removed.clear()
                     self._ready = self._restored = False
+                    self._history_only = True
                     self._status = 'rebuilding: the message history was replaced'
                     if self.persist:
                         self._retire_forgotten()
                 return UpdateReport(markers_changed=True, more=True)   # read the new history at once
         if not arrays:
-            if self._pending.changed or self._pending.removed or self._rewrite or self._marked_removed:
-                markers_changed |= self._commit(UpdateResult())
+            replayed = UpdateResult()
+            if self._forgotten:     # a rebuild from a checkpoint at the end of the history
+                with self.lock:
+                    self._replay_forgotten(self.fused.last_message_id + 1, replayed)
+            if (replayed.removed or self._pending.changed or self._pending.removed or self._rewrite
+                    or self._marked_removed):
+                markers_changed |= self._commit(replayed)
             self._ready = True
             return UpdateReport(markers_changed=markers_changed)
+        checkpoints = []
         with self.lock:
             result = UpdateResult()
             for array in arrays:  # one at a time: the evidence step needs each array's matches
@@ -312,7 +422,11 @@ class ObjectMap:
                 result.merge(one)
                 if one.arrays:
                     markers_changed |= self._evidence(array, one)
+                    if self._checkpoint_due():
+                        checkpoints.append(self._take_checkpoint())
             self._replay_forgotten(self.fused.last_message_id + 1, result)
+        for checkpoint in checkpoints:
+            self._write_checkpoint(checkpoint)
         t_fused = time.perf_counter()
         for message_id, problem in result.problems[:20]:
             self.log.warning('message_id %d: %s (box left out)' % (message_id, problem))
@@ -334,6 +448,10 @@ class ObjectMap:
                                ('save', (now - t_fused) * 1e3), ('total', (now - t_start) * 1e3)],
                               markers_changed, more)
         return report if result.arrays else UpdateReport(markers_changed=markers_changed, more=more)
+
+    def _checkpoint_due(self):
+        return (self.persist and self._history_only and self.checkpoint_every > 0
+                and self.fused.last_message_id >= self._last_checkpoint + self.checkpoint_every)
 
     def _read_new_arrays(self):
         """pom_Arrays stored after the last fused message (at most max_arrays_per_update)."""
@@ -359,7 +477,7 @@ class ObjectMap:
             return markers_changed
         # Only this thread changes the map, so the snapshot is still the map when written.
         with self.lock:
-            state = self.fused.state_document()
+            state = dict(self.fused.state_document(), history_only=self._history_only)
             if self._rewrite:
                 ids = [o.id for o in self.fused.objects()]
             else:
@@ -405,6 +523,7 @@ class ObjectMap:
             self.tracker.detected(result.changed, stamp_ns * 1e-9, {i: self.fused.get(i) for i in result.changed})
             self._belief_changed |= result.changed
             return False
+        self._history_only = False      # evidence a rebuild from the history will not have
         ids, vis, gone = evidence_step(self.fused, self.tracker, frame, result.changed)
         self._belief_changed |= {ids[j] for j in vis.evidence.nonzero()[0]}
         for object_id in gone:
@@ -419,6 +538,8 @@ class ObjectMap:
         doc = dict(self.fused.object_document(object_id), **self.tracker.document_fields(self.fused.get(object_id)))
         self._marked_removed[object_id] = dict(doc=doc, removed_at=removed_at, belief=belief,
                                                through=through_message_id, record=record)
+        if self._history_only:
+            self._removed_log.append(dict(doc=doc, removed_at=removed_at, belief=belief))
         return self.fused.remove(object_id)
 
     # ---- changes asked for by users (update thread only) ----------------------------

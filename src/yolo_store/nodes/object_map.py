@@ -104,6 +104,7 @@ class ObjectMapNode:
             frames=FrameBuffer(p.frame_buffer, p.frame_buffer_s),
             persist=p.persist, rebuild=p.rebuild,
             max_arrays_per_update=p.max_arrays_per_update, retry_s=self.retry_s,
+            checkpoint_every=p.checkpoint_every,
             # Services (not markers) also answer with objects seen fewer than min_times_seen times.
             include_unconfirmed=p.include_unconfirmed,
             known_labels=self._known_labels(p.names),

@@ -23,6 +23,13 @@ left the map on evidence (``kind: removed`` in the collection) are also recorded
 (reason ``seen_empty``). Each trash entry has ``through_message_id``, the last message
 the map had fused when the object left, so a map rebuilt from the history lets the same
 objects leave at the same point (``load_forgotten``).
+
+Checkpoints (``save_checkpoint``, ``load_checkpoint``) are copies of a map fused from the
+history alone, taken as it passes a message, so a rebuild fuses only the messages after
+the newest usable one.  A checkpoint is its parts (``kind: "checkpoint_part"``: object
+documents and removed objects) and its header (``_id`` ``"checkpoint:<message_id>"``,
+``kind: "checkpoint"``), written last and deleted first: a checkpoint whose write was cut
+short has no header, or not all the parts its header counts, and is never used.
 """
 import datetime
 import time
@@ -34,6 +41,8 @@ from pymongo import DeleteOne, ReplaceOne, UpdateOne
 from yolo_store.msg import MapObject
 
 STATE_ID = 'map_state'
+CHECKPOINT_KIND, CHECKPOINT_PART_KIND = 'checkpoint', 'checkpoint_part'
+CHECKPOINTS_KEPT = 2      # the newest but one is there while the newest is written
 STORED_TYPE = MapObject._type                                   # yolo_store/MapObject
 STORED_CLASS = MapObject.__module__ + '.' + MapObject.__name__  # yolo_store.msg._MapObject.MapObject
 # mongodb_store's message_store_node keeps deleted messages in <collection>_Trash.
@@ -138,6 +147,7 @@ class ObjectStore:
         self.collection.create_index([('kind', pymongo.ASCENDING), ('last_seen_ns', pymongo.ASCENDING)])
         self.trash.create_index([('deleted_at', pymongo.ASCENDING)])
         self.trash.create_index([('through_message_id', pymongo.ASCENDING)])
+        self.collection.create_index([('kind', pymongo.ASCENDING), ('checkpoint', pymongo.ASCENDING)])
         self._indexed = True
 
     def load(self, on_progress=None):
@@ -242,6 +252,71 @@ class ObjectStore:
         """Delete the ``kind: removed`` documents (a rebuilt map numbers its objects afresh;
         its trash entries bring the removals back)."""
         self.collection.delete_many({'kind': 'removed'})
+
+    # ---- checkpoints -----------------------------------------------------------------
+    @staticmethod
+    def _checkpoint_id(message_id):
+        return 'checkpoint:%d' % int(message_id)
+
+    def save_checkpoint(self, state, objects, removed=(), keep=CHECKPOINTS_KEPT):
+        """Store a checkpoint of the map ``state`` (``FusedMap.state_document`` plus what
+        ``load_checkpoint`` checks) with its object documents and its removed objects
+        (dicts); the ``keep`` newest checkpoints stay, older ones are deleted."""
+        self.ensure_indexes()
+        at = int(state['last_message_id'])
+        header_id = self._checkpoint_id(at)
+        # One written before at the same message (a rebuild passing it again) stops being
+        # one before its parts change.
+        self.collection.delete_one({'_id': header_id})
+        self.collection.delete_many({'kind': CHECKPOINT_PART_KIND, 'checkpoint': at})
+        parts = [dict(_id='%s:object:%d' % (header_id, int(d['object_id'])), part='object', doc=d)
+                 for d in objects]
+        parts += [dict(_id='%s:removed:%d' % (header_id, i), part='removed', doc=d) for i, d in enumerate(removed)]
+        for lo in range(0, len(parts), 500):
+            self.collection.insert_many([dict(p, kind=CHECKPOINT_PART_KIND, checkpoint=at)
+                                         for p in parts[lo:lo + 500]], ordered=True)
+        self.collection.replace_one({'_id': header_id}, dict(
+            state, _id=header_id, kind=CHECKPOINT_KIND, checkpoint=at, object_parts=len(objects),
+            removed_parts=len(removed), saved_at=time.time()), upsert=True)
+        kept = [d['checkpoint'] for d in self.collection.find({'kind': CHECKPOINT_KIND}, {'checkpoint': 1})
+                .sort('checkpoint', pymongo.DESCENDING).limit(max(1, int(keep)))]
+        self.collection.delete_many({'kind': CHECKPOINT_KIND, 'checkpoint': {'$nin': kept}})
+        self.collection.delete_many({'kind': CHECKPOINT_PART_KIND, 'checkpoint': {'$nin': kept}})
+
+    def checkpoint_headers(self):
+        """The headers of the stored checkpoints, newest first."""
+        return list(self.collection.find({'kind': CHECKPOINT_KIND}).sort('checkpoint', pymongo.DESCENDING))
+
+    def load_checkpoint(self, usable):
+        """The newest whole checkpoint whose header ``usable(header)`` accepts (it returns ''
+        or why not): ((header, object documents, removed objects) or None, [(message_id,
+        why not) of the newer ones passed over])."""
+        skipped = []
+        for header in self.checkpoint_headers():
+            why = usable(header)
+            if not why:
+                parts = list(self.collection.find({'kind': CHECKPOINT_PART_KIND, 'checkpoint': header['checkpoint']}))
+                self.documents_read += len(parts) + 1
+                objects = [p['doc'] for p in parts if p.get('part') == 'object']
+                removed = sorted((p for p in parts if p.get('part') == 'removed'),
+                                 key=lambda p: int(p['_id'].rsplit(':', 1)[1]))
+                if len(objects) == header.get('object_parts') and len(removed) == header.get('removed_parts'):
+                    return (header, objects, [p['doc'] for p in removed]), skipped
+                why = 'it has %d of its %s objects and %d of its %s removed ones (a write cut short)' % (
+                    len(objects), header.get('object_parts'), len(removed), header.get('removed_parts'))
+            skipped.append((int(header['checkpoint']), why))
+        return None, skipped
+
+    def newest_checkpoint(self):
+        """The message_id of the newest stored checkpoint, 0 when there is none."""
+        header = self.collection.find_one({'kind': CHECKPOINT_KIND}, {'checkpoint': 1},
+                                          sort=[('checkpoint', pymongo.DESCENDING)])
+        return int(header['checkpoint']) if header else 0
+
+    def drop_checkpoints(self):
+        """Delete every checkpoint (the history they were fused from was replaced)."""
+        self.collection.delete_many({'kind': CHECKPOINT_KIND})
+        self.collection.delete_many({'kind': CHECKPOINT_PART_KIND})
 
     def close(self):
         self.client.close()
