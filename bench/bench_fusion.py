@@ -3,8 +3,11 @@
 The history is real: the pom_Arrays of the TUM fr1_desk frames through the detector
 and lifting (``test/tum_detections.py``), repeated with new message_ids up to N (a
 robot looking at the same desk again and again), filled with insert_many batches.
-The fused map of those N arrays is written to the ``objects`` collection as the map
-node saves it.  Then:
+Then:
+
+``fuse_s_<N>``                   start of the object_map_node process, with no stored
+    map and no checkpoints, to the first MarkerArray showing the whole map: the whole
+    history fused (linear in N); the node saves the map and its checkpoints.
 
 ``fusion_update_ms_median_<N>``  one update cycle of the map node after one new array
     was stored: ``ArrayHistory.iter_since(last fused id)`` + ``FusedMap.update``.
@@ -12,8 +15,12 @@ node saves it.  Then:
 ``map_save_ms_median_<N>``       writing the changed objects and the state (journaled).
 ``restart_s_<N>``                start of the object_map_node process to the first
     MarkerArray showing the whole map (its confirmed objects) (restored from ``objects``, no history re-read).
-``rebuild_s_<N>``                the same with ``rebuild:=true``: the whole history read
-    and fused again, as a map without persistence has to.
+``rebuild_s_<N>``                the same with ``rebuild:=true`` after the newest checkpoint
+    was deleted: fused from the one before, ``rebuild_arrays_<N>`` arrays (the most a
+    rebuild reads: ``checkpoint_every`` and the arrays since), or the whole history where
+    N is below ``checkpoint_every``.
+``startup_s_map_100000``         ``roslaunch yolo_store yolo_store.launch`` (the whole
+    pipeline on the database holding the 100k map) to the first MarkerArray showing it.
 """
 import os
 import signal
@@ -33,6 +40,7 @@ from yolo_store.storage.object_store import ObjectStore  # noqa: E402
 from yolo_store.mapping.markers import label_text  # noqa: E402
 from yolo_store.storage.local_server import LocalServer, free_port  # noqa: E402
 from yolo_store.storage.history import ArrayHistory, to_document  # noqa: E402
+from yolo_store.storage.object_store import CHECKPOINT_KIND, STATE_ID  # noqa: E402
 
 SIZES = (1000, 10000, 100000)
 UPDATES = 20
@@ -80,9 +88,10 @@ def fused_map_of(arrays, n, config):
     return fused
 
 
-def measure_start(uri, expected, topic, rebuild=False):
-    """Seconds from starting the node process to a MarkerArray showing ``expected``
-    ((ns, id) -> label text of every object)."""
+def measure_start(uri, expected, topic, rebuild=False, launch=False, settled=None):
+    """Seconds from starting the node process (``launch``: roslaunch of the pipeline) to a
+    MarkerArray showing ``expected`` ((ns, id) -> label text of every object); the node is
+    stopped once ``settled()`` is true too."""
     import rospy
     from visualization_msgs.msg import Marker, MarkerArray
     done = {}
@@ -94,23 +103,36 @@ def measure_start(uri, expected, topic, rebuild=False):
 
     sub = rospy.Subscriber(topic, MarkerArray, on_markers, queue_size=5)
     t0 = time.monotonic()
-    proc = subprocess.Popen([node_executable(), '__name:=bench_object_map', '_mongodb_uri:=' + uri,
-                             '_rebuild:=%s' % ('true' if rebuild else 'false'),
-                             '/yolo_store/markers:=' + topic], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
+    if launch:
+        command = ['roslaunch', 'yolo_store', 'yolo_store.launch', 'start_server:=false', 'mongodb_uri:=' + uri]
+    else:
+        command = [node_executable(), '__name:=bench_object_map', '_mongodb_uri:=' + uri,
+                   '_rebuild:=%s' % ('true' if rebuild else 'false'), '/yolo_store/markers:=' + topic]
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         while 'at' not in done:
             if time.monotonic() - t0 > 300 or proc.poll() is not None:
                 return float('nan')
             time.sleep(0.005)
+        while settled is not None and not settled() and proc.poll() is None:
+            time.sleep(0.05)    # the markers may show the map before its save
         return done['at'] - t0
     finally:
         sub.unregister()
         os.killpg(proc.pid, signal.SIGINT)
         try:
-            proc.wait(10)
+            proc.wait(30)
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
+
+
+def drop_newest_checkpoint(maps):
+    """Delete the header of the newest checkpoint (its parts go with the next one); the
+    number of the arrays a rebuild then reads."""
+    headers = maps.checkpoint_headers()
+    if headers:
+        maps.collection.delete_one({'_id': headers[0]['_id'], 'kind': CHECKPOINT_KIND})
+    return headers[1]['checkpoint'] if len(headers) > 1 else 0
 
 
 def main():
@@ -127,7 +149,12 @@ def main():
                 maps = ObjectStore(server.uri)
                 fill(store, arrays, n)
                 fused = fused_map_of(arrays, n, config)
-                maps.replace_all(fused.state_document(), fused.object_documents())
+                expected = {('labels', o.id): label_text(o) for o in fused.confirmed_objects()}
+                topic = '/bench_fusion/markers_%d' % n
+                # The node fuses the whole history, saves the map and writes its checkpoints.
+                saved = lambda: (maps.collection.find_one({'_id': STATE_ID}) or {}).get('last_message_id') == n  # noqa: E731
+                print('fuse_s_%d: %.2f' % (n, measure_start(server.uri, expected, topic, settled=saved)))
+                sys.stdout.flush()
                 # The node's state after a restart: the map restored from the objects collection.
                 state, docs = maps.load()
                 fused = FusedMap.from_documents(config, state, docs)
@@ -149,7 +176,12 @@ def main():
                 topic = '/bench_fusion/markers_%d' % n
                 print('restart_s_%d: %.2f' % (n, measure_start(server.uri, expected, topic)))
                 sys.stdout.flush()
-                # The thesis's way for comparison: the whole history fused again.
+                if n == SIZES[-1]:
+                    print('startup_s_map_%d: %.2f' % (n, measure_start(server.uri, expected, '/yolo_store/markers',
+                                                                        launch=True)))
+                    sys.stdout.flush()
+                # The most a rebuild reads: from the checkpoint before the newest.
+                print('rebuild_arrays_%d: %d' % (n, store.max_index() - drop_newest_checkpoint(maps)))
                 print('rebuild_s_%d: %.2f' % (n, measure_start(server.uri, expected, topic, rebuild=True)))
                 print('objects_%d: %d' % (n, len(fused)))
                 sys.stdout.flush()
@@ -166,12 +198,15 @@ def main():
 def layout(figures, lines):
     """doc/benchmarks.md: one row per N."""
     import benchdoc
-    names = ('fusion_update_ms_median', 'map_save_ms_median', 'restart_s', 'rebuild_s')
+    names = ('fusion_update_ms_median', 'map_save_ms_median', 'restart_s', 'fuse_s', 'rebuild_s', 'rebuild_arrays')
     rows = ['| N | %s |' % ' | '.join('`%s`' % n for n in names), '|---|' + '---|' * len(names)]
     for n in SIZES:
         if any('%s_%d' % (name, n) in figures for name in names):
             rows.append('| %s | %s |' % ('{:,}'.format(n).replace(',', ' '),
                                          ' | '.join(figures.get('%s_%d' % (name, n), '') for name in names)))
+    startup = 'startup_s_map_%d' % SIZES[-1]
+    if startup in figures:
+        rows += ['', '`%s`: %s' % (startup, figures[startup])]
     return rows + ['', benchdoc.footer('bench_fusion.py')]
 
 

@@ -2,7 +2,9 @@
 """replay_fps_lockstep: fr1/desk through the whole real pipeline (launch/demo.launch: local
 database server, database node, detector, object mapping, map node, sequence player in
 lock-step on simulated time), frames per second from the first to the last frame's timing
-message. Also prints the median per stage and the wall time of the run.
+message. Also prints the median per stage, the wall time of the run, and the resident
+memory of every node after the replay, ``rss_mb_<node>`` (VmRSS of the node's process; for
+a node that runs a server process, ``rss_mb_<node>_children`` is that process's).
 
     python3 bench/bench_replay.py [--data DIR] [--frames N]
 """
@@ -16,6 +18,54 @@ import tempfile
 import time
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def rss_mb(pid):
+    """VmRSS of a process [MB] (0 when it is gone)."""
+    try:
+        with open('/proc/%d/status' % pid) as f:
+            for line in f:
+                if line.startswith('VmRSS:'):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return 0.0
+
+
+def children(pid):
+    """Ids of the child processes of ``pid``, theirs too."""
+    out = []
+    try:
+        tasks = os.listdir('/proc/%d/task' % pid)
+    except OSError:
+        return out
+    for tid in tasks:
+        try:
+            with open('/proc/%d/task/%s/children' % (pid, tid)) as f:
+                kids = [int(k) for k in f.read().split()]
+        except OSError:
+            continue
+        for k in kids:
+            out += [k] + children(k)
+    return out
+
+
+def node_memory(caller):
+    """(node name, its RSS, its children's RSS) [MB] of every node on the master but ``caller``."""
+    import xmlrpc.client
+    import rosgraph
+    master = rosgraph.Master(caller)
+    pubs, subs, srvs = master.getSystemState()
+    names = sorted({n for _, nodes in pubs + subs + srvs for n in nodes} - {caller})
+    out = []
+    for name in names:
+        try:
+            code, _, pid = xmlrpc.client.ServerProxy(master.lookupNode(name)).getPid(caller)
+        except (OSError, rosgraph.MasterError, xmlrpc.client.Error):
+            continue      # gone meanwhile
+        if code == 1:
+            out.append((name, rss_mb(pid), sum(rss_mb(k) for k in children(pid))))
+    return out
 
 
 def main():
@@ -63,6 +113,7 @@ def main():
             time.sleep(0.2)
         time.sleep(1.0)
         wall = time.monotonic() - start
+        memory = node_memory(rospy.get_name())
         if len(arrivals) < 2:
             sys.exit('bench_replay: no timing messages (see %s/launch.log)' % home)
         import numpy as np
@@ -74,6 +125,11 @@ def main():
             if name in stages:
                 print('replay_%s_ms_median: %.1f' % (name, float(np.median(stages[name]))))
         print('replay_wall_s: %.1f' % wall)
+        for name, own, kids in memory:
+            key = name.strip('/').replace('/', '_')
+            print('rss_mb_%s: %.0f' % (key, own))
+            if kids:
+                print('rss_mb_%s_children: %.0f' % (key, kids))
     finally:
         os.killpg(launch.pid, signal.SIGINT)
         try:

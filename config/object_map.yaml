@@ -8,7 +8,7 @@ rebuild: false                     # true: ignore the stored map, fuse the histo
 poll_rate: 2.0                     # Hz; the map also wakes on every /yolo_store/pom_array
 publish_rate: 1.0                  # Hz; the latched MarkerArray is re-published at this rate
 max_arrays_per_update: 2000        # arrays fused before the map is saved and published (a rebuild goes on at once)
-checkpoint_every: 5000             # messages between checkpoints of a map fused from the history alone (a rebuild starts at the newest); 0: none
+checkpoint_every: 1000             # messages between checkpoints of a map fused from the history alone (a rebuild starts at the newest); 0: none
 db_retry_s: 2.0                    # s between tries while the database is away
 # Fusion (thesis Section 5.3)
 confidence_threshold: 0.35         # boxes below this detector confidence are ignored

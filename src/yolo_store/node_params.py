@@ -127,7 +127,7 @@ class ObjectMapParams:
     poll_rate: float = 2.0
     publish_rate: float = 1.0
     max_arrays_per_update: int = 2000
-    checkpoint_every: int = 5000
+    checkpoint_every: int = 1000
     db_retry_s: float = 2.0
     fusion: FusionConfig = field(default_factory=FusionConfig, metadata=FLAT)
     include_unconfirmed: bool = False

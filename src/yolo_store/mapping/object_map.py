@@ -96,7 +96,7 @@ class UpdateReport:
 class ObjectMap:
     def __init__(self, config, history, object_store, tracker=None, frames=None, persist=True, rebuild=False,
                  max_arrays_per_update=2000, retry_s=2.0, include_unconfirmed=False, known_labels=(),
-                 trash_name='objects_Trash', log=None, checkpoint_every=5000):
+                 trash_name='objects_Trash', log=None, checkpoint_every=1000):
         self.config = config
         self.history = history          # ArrayHistory: the stored pom_Arrays
         self.object_store = object_store      # ObjectStore: the fused objects
