@@ -5,7 +5,10 @@ lock-step on simulated time), frames per second from the first to the last frame
 message: pipelined (the mapping node detects the next cloud while the previous one is
 stored, the player keeps ``frames_in_flight`` frames unacknowledged) and, in the same run,
 serial (one cloud at a time, one frame in flight): replay_fps_serial and the ratio
-replay_speedup_vs_serial.  Also the median per stage (pipelined) and the wall time.
+replay_speedup_vs_serial.  Also the median per stage (pipelined), the wall time, and the
+resident memory of every node after the pipelined replay, ``rss_mb_<node>`` (VmRSS of the
+node's process; for a node that runs a server process, ``rss_mb_<node>_children`` is that
+process's).
 
     python3 bench/bench_replay.py [--data DIR] [--frames N] [--frames-in-flight K] [--no-serial]
 """
@@ -21,8 +24,57 @@ import time
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+def rss_mb(pid):
+    """VmRSS of a process [MB] (0 when it is gone)."""
+    try:
+        with open('/proc/%d/status' % pid) as f:
+            for line in f:
+                if line.startswith('VmRSS:'):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return 0.0
+
+
+def children(pid):
+    """Ids of the child processes of ``pid``, theirs too."""
+    out = []
+    try:
+        tasks = os.listdir('/proc/%d/task' % pid)
+    except OSError:
+        return out
+    for tid in tasks:
+        try:
+            with open('/proc/%d/task/%s/children' % (pid, tid)) as f:
+                kids = [int(k) for k in f.read().split()]
+        except OSError:
+            continue
+        for k in kids:
+            out += [k] + children(k)
+    return out
+
+
+def node_memory(caller):
+    """(node name, its RSS, its children's RSS) [MB] of every node on the master but ``caller``."""
+    import xmlrpc.client
+    import rosgraph
+    master = rosgraph.Master(caller)
+    pubs, subs, srvs = master.getSystemState()
+    names = sorted({n for _, nodes in pubs + subs + srvs for n in nodes} - {caller})
+    out = []
+    for name in names:
+        try:
+            code, _, pid = xmlrpc.client.ServerProxy(master.lookupNode(name)).getPid(caller)
+        except (OSError, rosgraph.MasterError, xmlrpc.client.Error):
+            continue      # gone meanwhile
+        if code == 1:
+            out.append((name, rss_mb(pid), sum(rss_mb(k) for k in children(pid))))
+    return out
+
+
 def replay(data, frames, pipelined, frames_in_flight):
-    """One run of demo.launch on a fresh master and database: (fps, frames, stages, wall s)."""
+    """One run of demo.launch on a fresh master and database: (fps, frames, stages, wall s,
+    memory of the nodes)."""
     from yolo_store.storage.local_server import free_port
     home = tempfile.mkdtemp(prefix='bench_replay_')
     master_port, db_port = free_port(), free_port()
@@ -62,9 +114,10 @@ def replay(data, frames, pipelined, frames_in_flight):
         for s in subs:
             s.unregister()
         wall = time.monotonic() - start
+        memory = node_memory(rospy.get_name())
         if len(arrivals) < 2:
             sys.exit('bench_replay: no timing messages (see %s/launch.log)' % home)
-        return (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]), len(arrivals), stages, wall
+        return (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]), len(arrivals), stages, wall, memory
     finally:
         os.killpg(launch.pid, signal.SIGINT)
         try:
@@ -98,7 +151,8 @@ def main():
         sys.exit('bench_replay: no sequence at %s' % args.data)
     if args.child:
         import numpy as np
-        fps, frames, stages, wall = replay(args.data, args.frames, args.child == 'pipelined', args.frames_in_flight)
+        fps, frames, stages, wall, memory = replay(args.data, args.frames, args.child == 'pipelined',
+                                                   args.frames_in_flight)
         print('fps: %.2f' % fps)
         print('frames: %d' % frames)
         print('skipped: %d' % len(stages.get('skipped', [])))
@@ -106,6 +160,11 @@ def main():
             if name in stages:
                 print('%s_ms_median: %.1f' % (name, float(np.median(stages[name]))))
         print('wall_s: %.1f' % wall)
+        for name, own, kids in memory:
+            key = name.strip('/').replace('/', '_')
+            print('rss_mb_%s: %.0f' % (key, own))
+            if kids:
+                print('rss_mb_%s_children: %.0f' % (key, kids))
         return
     from yolo_store.node_params import PlayerParams
     in_flight = args.frames_in_flight or PlayerParams().frames_in_flight
@@ -118,6 +177,8 @@ def main():
         if name + '_ms_median' in piped:
             print('replay_%s_ms_median: %s' % (name, piped[name + '_ms_median']))
     print('replay_wall_s: %s' % piped['wall_s'])
+    for key in sorted(k for k in piped if k.startswith('rss_mb_')):
+        print('%s: %s' % (key, piped[key]))
     if not args.no_serial:
         serial = run_child(args, False, 1)
         print('replay_fps_serial: %s' % serial['fps'])
