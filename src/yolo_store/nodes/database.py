@@ -21,9 +21,9 @@ import rosgraph
 import rospy
 
 from yolo_store.storage import history as store_lib
-from yolo_store.storage.mongo_uri import mask_uri, params_client_uri, short_error
+from yolo_store.storage.mongo_uri import mask_uri, short_error
 from yolo_store.node_params import DatabaseParams
-from yolo_store.nodes.params import load_params
+from yolo_store.nodes.params import client_uri as node_client_uri, load_params
 from yolo_store.msg import pom_Array
 from yolo_store.storage.spool import Spool, SpoolLockedError
 from yolo_store.srv import GetMaxIndex, GetMaxIndexResponse, StorePomArray, StorePomArrayResponse
@@ -62,7 +62,8 @@ def legacy_spool_path(environment, database, collection):
 class DatabaseNode:
     def __init__(self):
         p = load_params(DatabaseParams, 'database')
-        client_uri = params_client_uri(p.mongo, rospy.logerr, rospy.logwarn)   # ~mongodb_uri with the password from ~mongodb_password_env/_file
+        # ~mongodb_uri (else mongodb_store's mongodb_host/_port) with the password from ~mongodb_password_env/_file
+        client_uri, server_source = node_client_uri(p.mongo, 'database')
         self.uri = mask_uri(client_uri)  # what the log shows: the password masked
         database, collection, environment = p.database, p.collection, p.environment
         self.node_name = rospy.get_name()
@@ -113,8 +114,8 @@ class DatabaseNode:
         self.store_srv = rospy.Service('~store', StorePomArray, self._on_store)
         self.max_srv = rospy.Service('~get_max_index', GetMaxIndex, self._on_get_max_index)
         self.sub = rospy.Subscriber('~pom_array', pom_Array, self._on_topic, queue_size=100)
-        rospy.loginfo('database: storing yolo_store/pom_Array in %s.%s at %s (max index %d, spool %s)',
-                      database, collection, self.uri, self.max_index, self.spool.path)
+        rospy.loginfo('database: storing yolo_store/pom_Array in %s.%s at %s (%s; max index %d, spool %s)',
+                      database, collection, self.uri, server_source, self.max_index, self.spool.path)
 
     # -- startup ----------------------------------------------------------------------
     def _adopt_legacy_spool(self, path):

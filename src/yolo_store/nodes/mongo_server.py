@@ -17,7 +17,7 @@ import pymongo.errors
 import rospy
 
 from yolo_store.nodes.database import default_data_dir
-from yolo_store.storage.mongo_uri import mask_uri, resolve
+from yolo_store.storage.mongo_uri import mask_uri, resolve, ros_store_values, server_uri
 from yolo_store.node_params import MongoServerParams
 from yolo_store.nodes.params import private_params
 from yolo_store.params import load
@@ -32,8 +32,10 @@ class MongoServerNode:
     def __init__(self):
         # A ParamError is a ValueError: logged by main, the node stays up (respawn="true").
         p = load(MongoServerParams, private_params(), 'mongo_server')
-        uri, password_env, password_file = (p.mongo.mongodb_uri, p.mongo.mongodb_password_env or '',
-                                            p.mongo.mongodb_password_file or '')
+        # ServerParamError (a bad mongodb_store parameter) is a ValueError too.
+        uri, source = server_uri(p.mongo.mongodb_uri, ros_store_values(rospy.get_param))
+        rospy.loginfo('mongo_server: serving %s (%s)', mask_uri(uri), source)
+        password_env, password_file = p.mongo.mongodb_password_env or '', p.mongo.mongodb_password_file or ''
         self.environment = p.environment
         data_dir = p.data_dir or default_data_dir(self.environment)
         engine = p.engine

@@ -2,6 +2,7 @@
 import rospy
 
 from yolo_store.params import ParamError, load
+from yolo_store.storage.mongo_uri import ServerParamError, params_client_uri, ros_store_values, server_uri
 
 EXIT_BAD_PARAMS = 2
 
@@ -23,4 +24,18 @@ def load_params(cls, where):
         return load(cls, private_params(), where)
     except ParamError as e:
         rospy.logfatal('%s', e)
+        raise SystemExit(EXIT_BAD_PARAMS)
+
+
+def client_uri(mongo, where):
+    """The client URI of this node's ``MongoParams`` (``~mongodb_uri``, else mongodb_store's
+    ``mongodb_connection_string`` or ``mongodb_host``/``mongodb_port`` in the node's
+    namespace, else the default) and the log line naming which was used; a bad
+    mongodb_store parameter is fatal like a bad ``~`` parameter (exit status 2)."""
+    store_values = ros_store_values(rospy.get_param)
+    try:
+        uri, source = server_uri(mongo.mongodb_uri, store_values)
+        return params_client_uri(mongo, rospy.logerr, rospy.logwarn, store_values), source
+    except ServerParamError as e:
+        rospy.logfatal('%s: %s', where, e)
         raise SystemExit(EXIT_BAD_PARAMS)

@@ -6,6 +6,10 @@ the password comes from an environment variable (``~mongodb_password_env``, defa
 ``YOLO_STORE_MONGODB_PASSWORD``) or a file (``~mongodb_password_file``) and is put into
 the URI only for the client (percent-encoded).  Everything that is logged goes through
 ``mask_uri``, which replaces any password by ``***``.
+
+Which server: an explicit ``~mongodb_uri`` beats mongodb_store's parameters
+(``mongodb_connection_string``, else ``mongodb_host`` and ``mongodb_port``), which beat
+``DEFAULT_URI`` (``server_uri``).
 """
 import os
 import re
@@ -18,6 +22,11 @@ from pymongo.errors import InvalidURI
 from pymongo.uri_parser import parse_uri
 
 DEFAULT_URI = 'mongodb://127.0.0.1:62345/?directConnection=true'
+# mongodb_store's nodes find their server through these parameters, read by relative name
+# (rospy.get_param('mongodb_host'): the node's namespace, /mongodb_host at the root).
+MONGODB_STORE_PARAMS = ('mongodb_connection_string', 'mongodb_host', 'mongodb_port')
+MONGODB_STORE_PORT = 62345    # mongodb_store's default port (DEFAULT_URI's too)
+MONGODB_STORE_HOST = 'localhost'
 DEFAULT_PASSWORD_ENV = 'YOLO_STORE_MONGODB_PASSWORD'
 MASK = '***'
 
@@ -28,7 +37,7 @@ _SCHEME = re.compile(r'mongodb(?:\+srv)?://')
 class MongoParams:
     """The server parameters of a node (``~mongodb_uri``, ``~mongodb_password_env``,
     ``~mongodb_password_file``), a flat group of the nodes' parameter dataclasses."""
-    mongodb_uri: str = DEFAULT_URI
+    mongodb_uri: str = ''     # '' = mongodb_store's parameters when set, else DEFAULT_URI (server_uri)
     mongodb_password_env: str = DEFAULT_PASSWORD_ENV
     mongodb_password_file: str = ''
 
@@ -42,6 +51,64 @@ def short_error(error):
 
 class CredentialsError(ValueError):
     """The URI or the password source is unusable; the text names what is wrong."""
+
+
+class ServerParamError(ValueError):
+    """A mongodb_store server parameter (mongodb_host, mongodb_port, mongodb_connection_string)
+    with a value no server can be reached at; the text names it."""
+
+
+def _unset(value):
+    return value is None or (isinstance(value, str) and not value.strip())
+
+
+def mongodb_store_uri(values):
+    """The server mongodb_store's parameters name, or None when none of them is set.
+
+    ``values``: the parameters of ``MONGODB_STORE_PARAMS`` that are set, by name (what the
+    node read).  ``mongodb_connection_string`` beats ``mongodb_host``/``mongodb_port``; of
+    those one alone takes mongodb_store's default for the other (``localhost``, 62345).
+    Raises ServerParamError naming a bad value."""
+    values = values or {}
+    conn = values.get('mongodb_connection_string')
+    if not _unset(conn):
+        if not isinstance(conn, str) or not _SCHEME.match(conn.strip()):
+            raise ServerParamError('mongodb_connection_string %s is not a MongoDB URI (mongodb://host:port/)'
+                                   % mask_uri(repr(conn)))
+        return conn.strip()
+    host, port = values.get('mongodb_host'), values.get('mongodb_port')
+    if _unset(host) and _unset(port):
+        return None
+    if _unset(host):
+        host = MONGODB_STORE_HOST
+    if not isinstance(host, str) or any(c in host for c in '/@,?# \t'):
+        raise ServerParamError('mongodb_host %r is not a host name or address' % (host,))
+    host = host.strip()
+    if ':' in host and not host.startswith('['):
+        host = '[%s]' % host          # an IPv6 address
+    if _unset(port):
+        port = MONGODB_STORE_PORT
+    if isinstance(port, bool) or not (isinstance(port, int) or (isinstance(port, str) and port.strip().isdigit())):
+        raise ServerParamError('mongodb_port %r is not a port number' % (port,))
+    port = int(port)
+    if not 0 < port < 65536:
+        raise ServerParamError('mongodb_port %d is not in 1..65535' % port)
+    return 'mongodb://%s:%d/?directConnection=true' % (host, port)
+
+
+def server_uri(explicit_uri, store_values=None):
+    """(uri, source) of the server a node uses: ``explicit_uri`` (``~mongodb_uri``) when not
+    empty, else mongodb_store's parameters (``mongodb_store_uri(store_values)``) when set,
+    else DEFAULT_URI; ``source`` names which, for the log."""
+    if not _unset(explicit_uri):
+        return str(explicit_uri).strip(), '~mongodb_uri'
+    store = mongodb_store_uri(store_values)
+    if store:
+        names = [n for n in MONGODB_STORE_PARAMS if not _unset((store_values or {}).get(n))]
+        if 'mongodb_connection_string' in names:
+            names = ['mongodb_connection_string']
+        return store, "mongodb_store's " + ' and '.join(names)
+    return DEFAULT_URI, 'the default'
 
 
 def mask_uri(text):
@@ -220,24 +287,38 @@ def client_uri(uri, password_env=DEFAULT_PASSWORD_ENV, password_file=''):
 
 def ros_params(get_param, prefix='~'):
     """(mongodb_uri, mongodb_password_env, mongodb_password_file) from the parameter server."""
-    return (str(get_param(prefix + 'mongodb_uri', DEFAULT_URI)),
+    return (str(get_param(prefix + 'mongodb_uri', '') or ''),
             str(get_param(prefix + 'mongodb_password_env', DEFAULT_PASSWORD_ENV) or ''),
             str(get_param(prefix + 'mongodb_password_file', '') or ''))
 
 
+def ros_store_values(get_param):
+    """mongodb_store's server parameters that are set, read by relative name as its nodes do
+    (``get_param(name, None)``, e.g. rospy's)."""
+    values = {}
+    for name in MONGODB_STORE_PARAMS:
+        value = get_param(name, None)
+        if value is not None:
+            values[name] = value
+    return values
+
+
 def ros_client_uri(get_param, logerr, logwarn, prefix='~'):
-    """The client URI of a node from ``~mongodb_uri``, ``~mongodb_password_env`` and
-    ``~mongodb_password_file`` (read with the node's ``get_param``, e.g. rospy's).  Never
-    raises: a problem is logged (naming what is wrong) and the URI without user
-    information is returned, so the node keeps running and the server's refusal shows in
-    its log."""
-    return params_client_uri(MongoParams(*ros_params(get_param, prefix)), logerr, logwarn)
+    """The client URI of a node from ``~mongodb_uri`` (else mongodb_store's parameters),
+    ``~mongodb_password_env`` and ``~mongodb_password_file`` (read with the node's
+    ``get_param``, e.g. rospy's).  A credentials problem is logged (naming what is wrong)
+    and the URI without user information is returned, so the node keeps running and the
+    server's refusal shows in its log; a bad mongodb_store parameter raises ServerParamError."""
+    return params_client_uri(MongoParams(*ros_params(get_param, prefix)), logerr, logwarn,
+                             ros_store_values(get_param))
 
 
-def params_client_uri(params, logerr, logwarn):
-    """``ros_client_uri`` of loaded ``MongoParams``."""
-    uri, password_env, password_file = (params.mongodb_uri, params.mongodb_password_env or '',
-                                        params.mongodb_password_file or '')
+def params_client_uri(params, logerr, logwarn, store_values=None):
+    """``ros_client_uri`` of loaded ``MongoParams`` and the mongodb_store parameters read
+    (``store_values``: name -> value of those set; see ``server_uri``)."""
+    uri, _ = server_uri(params.mongodb_uri, store_values)
+    password_env, password_file = params.mongodb_password_env or '', params.mongodb_password_file or ''
+
     try:
         creds = resolve(uri, password_env, password_file)
     except CredentialsError as e:
