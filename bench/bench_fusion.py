@@ -96,7 +96,7 @@ def measure_start(uri, expected, topic, rebuild=False):
     t0 = time.monotonic()
     proc = subprocess.Popen([node_executable(), '__name:=bench_object_map', '_mongodb_uri:=' + uri,
                              '_rebuild:=%s' % ('true' if rebuild else 'false'),
-                             '/yolo_store/markers:=' + topic], stdout=subprocess.DEVNULL,
+                             'markers:=' + topic], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         while 'at' not in done:

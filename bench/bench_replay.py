@@ -56,8 +56,8 @@ def main():
             for name, ms in zip(msg.stages, msg.ms):
                 stages.setdefault(name, []).append(ms)
 
-        rospy.Subscriber('/yolo_store/timing', StageTiming, on_timing, queue_size=1000)
-        rospy.Subscriber('/play_tum/done', Bool, lambda m: done.append(m.data), queue_size=1)
+        rospy.Subscriber('timing', StageTiming, on_timing, queue_size=1000)
+        rospy.Subscriber('play_tum/done', Bool, lambda m: done.append(m.data), queue_size=1)
         deadline = time.monotonic() + 1800
         while not done and time.monotonic() < deadline and launch.poll() is None:
             time.sleep(0.2)

@@ -5,7 +5,7 @@ collection: message_store          # collection of the stored pom_Arrays
 objects_collection: objects        # fused objects + map state (same server); deleted ones go to objects_Trash
 persist: true                      # keep the fused map in objects_collection (restart without re-reading the history)
 rebuild: false                     # true: ignore the stored map, fuse the whole history again and rewrite objects_collection
-poll_rate: 2.0                     # Hz; the map also wakes on every /yolo_store/pom_array
+poll_rate: 2.0                     # Hz; the map also wakes on every pom_array
 publish_rate: 1.0                  # Hz; the latched MarkerArray is re-published at this rate
 max_arrays_per_update: 2000        # arrays fused before the map is saved and published (a rebuild goes on at once)
 db_retry_s: 2.0                    # s between tries while the database is away

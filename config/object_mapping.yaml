@@ -1,17 +1,17 @@
 # Object mapping node (object_mapping): organized cloud + YOLO boxes -> 3D boxes in map.
-cloud_topic: /hsrb/head_rgbd_sensor/depth_registered/rectified_points
+cloud_topic: hsrb/head_rgbd_sensor/depth_registered/rectified_points
 camera_frame: head_rgbd_sensor_rgb_frame   # used when the cloud's header has no frame_id
 map_frame: map
 detection_mode: service        # service: call detect_service per cloud; topic: match boxes_topic by image_header.stamp
-detect_service: /yolo/detect
-boxes_topic: /yolo/bounding_boxes
+detect_service: yolo/detect
+boxes_topic: yolo/bounding_boxes
 detect_timeout: 8.0            # s; the thesis waited up to 8 s for the detector
 tf_timeout: 0.5                # s to wait for map <- cloud frame at the cloud's stamp
 max_range: 10.0                # m from the camera; farther or non-finite points are ignored (Xtion/Kinect depth is useful to < ~8 m)
 estimator: cluster             # cluster (default, see doc/object_mapping.md) or thesis
 exclude_classes: [person]      # classes never lifted to 3D (boxes of them are dropped here)
-max_index_service: /database/get_max_index
-store_service: /database/store
+max_index_service: database/get_max_index
+store_service: database/store
 store_timeout: 10.0            # s to wait for the database's acknowledgement
 # lifting
 max_layers: 3                  # spiral rings searched around a NaN pixel

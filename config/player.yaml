@@ -6,11 +6,11 @@ max_frames: 0             # 0 = the whole sequence
 start_frame: 0
 map_frame: map
 camera_frame: head_rgbd_sensor_rgb_frame
-cloud_topic: /hsrb/head_rgbd_sensor/depth_registered/rectified_points
-image_topic: /hsrb/head_rgbd_sensor/rgb/image_rect_color
-camera_info_topic: /hsrb/head_rgbd_sensor/rgb/camera_info
-depth_image_topic: ""     # e.g. /hsrb/head_rgbd_sensor/depth_registered/image_rect_raw; empty = not published
-timing_topic: /yolo_store/timing
+cloud_topic: hsrb/head_rgbd_sensor/depth_registered/rectified_points
+image_topic: hsrb/head_rgbd_sensor/rgb/image_rect_color
+camera_info_topic: hsrb/head_rgbd_sensor/rgb/camera_info
+depth_image_topic: ""     # e.g. hsrb/head_rgbd_sensor/depth_registered/image_rect_raw; empty = not published
+timing_topic: timing
 # Depth PNG value / depth_scale = metres; the intrinsics the depth is registered to. These suit
 # every TUM RGB-D sequence (fr1, fr2, fr3). A camera.yaml in the sequence folder with some of
 # these keys overrides them, and the launch arguments (~camera_override/<key>) override both.
@@ -28,5 +28,5 @@ min_subscribers: 1        # e.g. 2 with rosbag record beside the mapping node
 publish_clock: true
 linger: 0.0               # s to stay up after the last frame (clock running); -1 = until shut down
 progress: true            # progress bar (frames, fps, ETA) on stderr
-wait_for: []              # services or topics that must exist before the first frame (e.g. [/yolo/detect, /database/store])
+wait_for: []              # services or topics that must exist before the first frame (e.g. [yolo/detect, database/store])
 wait_for_timeout: 120.0   # s; then the player warns and starts anyway

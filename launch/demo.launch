@@ -3,16 +3,16 @@
        for the HSR's head camera (cloud, image, camera info, tf map -> camera, /clock). -->
   <arg name="data" doc="TUM RGB-D sequence folder (rgb.txt/depth.txt or associations.txt, groundtruth.txt)"/>
   <arg name="environment" default="demo"/>
-  <arg name="mongodb_uri" default="mongodb://127.0.0.1:62345/?directConnection=true"/>
+  <arg name="mongodb_uri" default="" doc="empty = mongodb_store's mongodb_host/mongodb_port when set, else mongodb://127.0.0.1:62345/?directConnection=true"/>
   <arg name="mongodb_password_env" default="YOLO_STORE_MONGODB_PASSWORD" doc="environment variable with the password of the user in mongodb_uri"/>
   <arg name="mongodb_password_file" default="" doc="file with the password instead"/>
   <arg name="mode" default="lockstep" doc="lockstep or realtime"/>
   <arg name="rate" default="1.0"/>
   <arg name="max_frames" default="0" doc="0 = the whole sequence"/>
   <arg name="rviz" default="false"/>
-  <arg name="wait_for" default="[/yolo/detect, /database/store, /database/get_max_index, /object_map/get_objects]"
+  <arg name="wait_for" default="[yolo/detect, database/store, database/get_max_index, object_map/get_objects]"
        doc="services or topics the player waits for before the first frame"/>
-  <arg name="cloud_topic" default="/hsrb/head_rgbd_sensor/depth_registered/rectified_points"/>
+  <arg name="cloud_topic" default="hsrb/head_rgbd_sensor/depth_registered/rectified_points"/>
   <arg name="camera_frame" default="head_rgbd_sensor_rgb_frame"/>
   <!-- Depth scale and intrinsics of the sequence: empty = DATA/camera.yaml if the folder has one,
        else config/player.yaml; a value given here wins over both. -->
@@ -22,15 +22,14 @@
   <arg name="cx" default="" doc="principal point x [px]"/>
   <arg name="cy" default="" doc="principal point y [px]"/>
 
-  <!-- Recorded data: every node runs on the player's simulated clock. -->
-  <param name="/use_sim_time" value="true"/>
-
   <include file="$(find yolo_store)/launch/yolo_store.launch">
     <arg name="environment" value="$(arg environment)"/>
     <arg name="mongodb_uri" value="$(arg mongodb_uri)"/>
     <arg name="mongodb_password_env" value="$(arg mongodb_password_env)"/>
     <arg name="mongodb_password_file" value="$(arg mongodb_password_file)"/>
     <arg name="start_server" value="true"/>
+    <!-- Recorded data: every node runs on the player's simulated clock. -->
+    <arg name="use_sim_time" value="true"/>
     <arg name="cloud_topic" value="$(arg cloud_topic)"/>
     <arg name="camera_frame" value="$(arg camera_frame)"/>
     <arg name="rviz" value="$(arg rviz)"/>

@@ -1,32 +1,63 @@
 <launch>
   <!-- The whole yolo_store pipeline: local database (optional), detector,
-       object mapping, database node, fused object map (and RViz). -->
+       object mapping, database node, fused object map (and RViz).  Every topic and
+       service name is relative, so <group ns="robot1"> around this file gives a robot
+       a pipeline of its own (doc/namespaces.md); the camera topics are remappable args. -->
   <arg name="environment" default="default" doc="map environment (room); one database per environment"/>
-  <arg name="mongodb_uri" default="mongodb://127.0.0.1:62345/?directConnection=true"
-       doc="server; with authentication name only the user: mongodb://USER@host:port/?authSource=admin"/>
+  <arg name="mongodb_uri" default=""
+       doc="server; with authentication name only the user: mongodb://USER@host:port/?authSource=admin; empty = mongodb_store's mongodb_host/mongodb_port when set, else mongodb://127.0.0.1:62345/?directConnection=true"/>
   <arg name="mongodb_password_env" default="YOLO_STORE_MONGODB_PASSWORD" doc="environment variable with the password"/>
   <arg name="mongodb_password_file" default="" doc="file with the password instead"/>
+  <arg name="database" default="message_store" doc="database of the arrays and the map (one per environment on a shared server)"/>
   <arg name="start_server" default="true" doc="start a local MongoDB-protocol server"/>
-  <arg name="cloud_topic" default="/hsrb/head_rgbd_sensor/depth_registered/rectified_points"/>
+  <arg name="use_sim_time" default="false" doc="run every node on /clock (recorded data); sets /use_sim_time"/>
+  <arg name="cloud_topic" default="hsrb/head_rgbd_sensor/depth_registered/rectified_points"/>
   <arg name="camera_frame" default="head_rgbd_sensor_rgb_frame"/>
   <arg name="map_frame" default="map"/>
+  <arg name="detection_mode" default="service" doc="service: call yolo/detect per cloud; topic: boxes of yolo/bounding_boxes (needs image_topic)"/>
   <arg name="rviz" default="false"/>
+  <!-- The detector's arguments (launch/detector.launch); empty = config/detector.yaml. -->
+  <arg name="image_topic" default="" doc="image topic the detector also detects on continuously; empty = service only"/>
+  <arg name="model" default="yolov3-tiny.onnx"/>
+  <arg name="weights" default=""/>
+  <arg name="names" default=""/>
+  <arg name="confidence_threshold" default=""/>
+  <arg name="nms_iou" default=""/>
+  <arg name="cross_class_nms_iou" default=""/>
+  <arg name="classes" default=""/>
+  <arg name="exclude_classes" default=""/>
+  <arg name="threads" default=""/>
+
+  <param name="/use_sim_time" value="$(arg use_sim_time)"/>
 
   <include file="$(find yolo_store)/launch/database.launch">
     <arg name="environment" value="$(arg environment)"/>
     <arg name="mongodb_uri" value="$(arg mongodb_uri)"/>
     <arg name="mongodb_password_env" value="$(arg mongodb_password_env)"/>
     <arg name="mongodb_password_file" value="$(arg mongodb_password_file)"/>
+    <arg name="database" value="$(arg database)"/>
     <arg name="start_server" value="$(arg start_server)"/>
   </include>
 
-  <include file="$(find yolo_store)/launch/detector.launch"/>
+  <include file="$(find yolo_store)/launch/detector.launch">
+    <arg name="image_topic" value="$(arg image_topic)"/>
+    <arg name="model" value="$(arg model)"/>
+    <arg name="weights" value="$(arg weights)"/>
+    <arg name="names" value="$(arg names)"/>
+    <arg name="confidence_threshold" value="$(arg confidence_threshold)"/>
+    <arg name="nms_iou" value="$(arg nms_iou)"/>
+    <arg name="cross_class_nms_iou" value="$(arg cross_class_nms_iou)"/>
+    <arg name="classes" value="$(arg classes)"/>
+    <arg name="exclude_classes" value="$(arg exclude_classes)"/>
+    <arg name="threads" value="$(arg threads)"/>
+  </include>
 
   <node pkg="yolo_store" type="object_mapping_node" name="object_mapping" output="screen" required="false">
     <rosparam command="load" file="$(find yolo_store)/config/object_mapping.yaml"/>
     <param name="cloud_topic" value="$(arg cloud_topic)"/>
     <param name="camera_frame" value="$(arg camera_frame)"/>
     <param name="map_frame" value="$(arg map_frame)"/>
+    <param name="detection_mode" value="$(arg detection_mode)"/>
   </node>
 
   <node pkg="yolo_store" type="object_map_node" name="object_map" output="screen">
@@ -34,10 +65,12 @@
     <param name="mongodb_uri" value="$(arg mongodb_uri)"/>
     <param name="mongodb_password_env" value="$(arg mongodb_password_env)"/>
     <param name="mongodb_password_file" value="$(arg mongodb_password_file)"/>
+    <param name="database" value="$(arg database)"/>
     <param name="map_frame" value="$(arg map_frame)"/>
     <param name="cloud_topic" value="$(arg cloud_topic)"/>
     <param name="camera_frame" value="$(arg camera_frame)"/>
   </node>
 
+  <!-- In the launch's namespace: the display's relative topics resolve to this pipeline's. -->
   <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(find yolo_store)/rviz/yolo_store.rviz"/>
 </launch>

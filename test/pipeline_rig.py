@@ -1,6 +1,7 @@
 """The whole pipeline of real nodes in one namespace of the test master: database node (on a
 real server), YOLO detector, object mapping node, map node, on simulated time, fed by the
-sequence player (lock-step) or by anything publishing the cloud and tf."""
+sequence player (lock-step) or by anything publishing the cloud and tf.  The nodes find each
+other by their default (relative) names, as yolo_store.launch in a namespace does."""
 import os
 
 import yaml
@@ -28,27 +29,24 @@ class Pipeline:
     def __init__(self, rospy, start_node, ns, uri, tmp_path):
         self.rospy, self.start_node, self.ns, self.uri, self.tmp = rospy, start_node, ns, uri, tmp_path
         self.camera_frame = ns.strip('/') + '_cam'
+        self.database = 'message_store'
         self.nodes = []
 
-    def remaps(self):
-        return {'/yolo_store/timing': self.ns + '/timing', '/yolo_store/pom_array': self.ns + '/pom_array',
-                '/yolo_store/markers': self.ns + '/markers'}
-
-    def start(self, run=0):
+    def start(self, run=0, database='message_store'):
         ns = self.ns
+        self.database = database
         db = config('database.yaml')
-        db.update(mongodb_uri=self.uri, spool_path=str(self.tmp / ('%s_%d.spool' % (ns.strip('/'), run))))
+        db.update(mongodb_uri=self.uri, database=database,
+                  spool_path=str(self.tmp / ('%s_%d.spool' % (ns.strip('/'), run))))
         mapping = config('object_mapping.yaml')
-        mapping.update(cloud_topic=ns + '/cloud', camera_frame=self.camera_frame, map_frame='map',
-                       detect_service=ns + '/yolo/detect', store_service=ns + '/database/store',
-                       max_index_service=ns + '/database/get_max_index')
+        mapping.update(cloud_topic='cloud', camera_frame=self.camera_frame, map_frame='map')
         fusion = config('object_map.yaml')
-        fusion.update(mongodb_uri=self.uri, map_frame='map', poll_rate=5.0)
+        fusion.update(mongodb_uri=self.uri, database=database, map_frame='map', poll_rate=5.0)
         self.nodes = [
             self.start_node('database_node', name=ns + '/database', params=db),
             self.start_node('yolo_node', name=ns + '/yolo', params=config('detector.yaml')),
-            self.start_node('object_mapping_node', name=ns + '/object_mapping', params=mapping, remaps=self.remaps()),
-            self.start_node('object_map_node', name=ns + '/object_map', params=fusion, remaps=self.remaps()),
+            self.start_node('object_mapping_node', name=ns + '/object_mapping', params=mapping),
+            self.start_node('object_map_node', name=ns + '/object_map', params=fusion),
         ]
         for service in ('/database/store', '/yolo/detect', '/object_map/get_objects'):
             self.rospy.wait_for_service(ns + service, 90)
@@ -63,18 +61,17 @@ class Pipeline:
         return '\n'.join('---- %s ----\n%s' % (n.name, n.log()[-3000:]) for n in self.nodes)
 
     def play(self, data, frames, name, start_frame=0, **params):
-        """Play ``frames`` frames in lock-step; returns the player once it is done."""
+        """Play ``frames`` frames in lock-step (a player ``name`` in the pipeline's namespace);
+        returns the player once it is done."""
         from std_msgs.msg import Bool
         done = []
-        sub = self.rospy.Subscriber('/%s/done' % name, Bool, lambda m: done.append(m.data), queue_size=1)
+        sub = self.rospy.Subscriber('%s/%s/done' % (self.ns, name), Bool, lambda m: done.append(m.data), queue_size=1)
         p = dict(data=data, mode='lockstep', max_frames=frames, start_frame=start_frame,
-                 cloud_topic=self.ns + '/cloud', image_topic=self.ns + '/image',
-                 camera_info_topic=self.ns + '/camera_info', timing_topic=self.ns + '/timing',
+                 cloud_topic='cloud', image_topic='image', camera_info_topic='camera_info', timing_topic='timing',
                  camera_frame=self.camera_frame, map_frame='map', lockstep_timeout=20.0,
-                 wait_for=[self.ns + '/yolo/detect', self.ns + '/database/store',
-                           self.ns + '/object_map/get_objects'], linger=-1)
+                 wait_for=['yolo/detect', 'database/store', 'object_map/get_objects'], linger=-1)
         p.update(params)
-        player = self.start_node('play_tum', name=name, params=p)
+        player = self.start_node('play_tum', name='%s/%s' % (self.ns, name), params=p)
         try:
             wait_for(lambda: done, 60 + 10 * frames, what='%d frames played (player log: %s\n%s)' % (
                 frames, player.log()[-2000:], self.logs()))
@@ -86,7 +83,7 @@ class Pipeline:
         """Until the map node has fused every stored array; returns the map's objects."""
         from yolo_store.srv import GetMaxIndex
         max_index = self.rospy.ServiceProxy(self.ns + '/database/get_max_index', GetMaxIndex)().max_index
-        store = ObjectStore(self.uri)
+        store = ObjectStore(self.uri, self.database)
         try:
             wait_for(lambda: (store.collection.find_one({'_id': 'map_state'}) or {}).get('last_message_id', -1)
                      >= max_index, timeout, what='the map node to fuse %d arrays' % max_index)

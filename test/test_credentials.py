@@ -108,9 +108,9 @@ def test_authenticated_server_end_to_end_and_the_password_never_written(
         # user, its password from the environment variable.
         node = start_node('object_map_node', name='cred_map',
                           params={'mongodb_uri': uri, 'poll_rate': 5.0, 'min_times_seen': 1},
-                          remaps={'/yolo_store/markers': '/cred_map/markers',
-                                  '/yolo_store/pom_array': '/cred_map/pom_array',
-                                  '/yolo_store/timing': '/cred_map/timing'},
+                          remaps={'markers': '/cred_map/markers',
+                                  'pom_array': '/cred_map/pom_array',
+                                  'timing': '/cred_map/timing'},
                           env={PASSWORD_ENV: password})
         wait_for(lambda: 'through message_id 3' in node.log(), 60, what='the map node to fuse the 3 arrays')
         objects = ObjectMapClient('/cred_map', timeout=20).get_objects()

@@ -116,8 +116,8 @@ import json, os, rospy, pymongo, yolo_store
 from yolo_store.client import ObjectMapClient
 from yolo_store.srv import GetMaxIndex
 rospy.init_node('install_check', anonymous=True)
-rospy.wait_for_service('/database/get_max_index', 30)
-max_index = rospy.ServiceProxy('/database/get_max_index', GetMaxIndex)().max_index
+rospy.wait_for_service('database/get_max_index', 30)
+max_index = rospy.ServiceProxy('database/get_max_index', GetMaxIndex)().max_index
 objects = ObjectMapClient(timeout=30).get_objects()
 client = pymongo.MongoClient(os.environ['CHECK_URI'], serverSelectionTimeoutMS=10000)
 stored = list(client.message_store.message_store.find({'message_id': {'$gte': 0}}, {'message_id': 1}))
@@ -149,7 +149,7 @@ def test_demo_launch_from_the_install_space_with_fetched_models(install_space, t
     launch_log = open(tmp_path / 'launch.log', 'w')
     script, launch_env = install_space.bash(
         'exec roslaunch -p %d yolo_store demo.launch data:=%s mongodb_uri:="%s" max_frames:=%d environment:=install '
-        'wait_for:="[/yolo/detect, /database/store, /database/get_max_index, /object_map/get_objects, /demo/ready]"'
+        'wait_for:="[yolo/detect, database/store, database/get_max_index, object_map/get_objects, demo/ready]"'
         % (port, data, uri, FRAMES), env)
     t1 = time.monotonic()
     launch = subprocess.Popen(['bash', '-c', script], stdout=launch_log, stderr=subprocess.STDOUT,

@@ -54,8 +54,8 @@ class Scene:
                      rospy.Subscriber(ns + '/markers', MarkerArray, self.markers.append)]
 
     def remaps(self):
-        return {'/yolo_store/timing': self.ns + '/timing', '/yolo_store/pom_array': self.ns + '/pom_array',
-                '/yolo_store/markers': self.ns + '/markers'}
+        return {'timing': self.ns + '/timing', 'pom_array': self.ns + '/pom_array',
+                'markers': self.ns + '/markers'}
 
     def show(self, scene, detected, node):
         """One frame of ``scene`` (boxes) where the detector finds ``detected`` (label, box)."""

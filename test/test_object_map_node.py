@@ -105,8 +105,8 @@ def test_map_of_real_boxes_and_the_same_markers_after_kill9_of_node_and_server(
     timings = []
     timing_sub = rospy.Subscriber('/t_map1/timing', StageTiming, timings.append, queue_size=100)
     params = dict(mongodb_uri=mongo_server.uri, poll_rate=5.0, publish_rate=2.0)
-    remaps = {'/yolo_store/markers': '/t_map1/markers', '/yolo_store/pom_array': '/t_map1/pom_array',
-              '/yolo_store/timing': '/t_map1/timing'}
+    remaps = {'markers': '/t_map1/markers', 'pom_array': '/t_map1/pom_array',
+              'timing': '/t_map1/timing'}
     node = start_node('object_map_node', name='t_map1', params=params, remaps=remaps)
     # The history arrives once the timing topic is connected (a message sent before the
     # connection is made is not delivered); the node polls and fuses it.
@@ -216,7 +216,7 @@ def test_bad_input_unusable_stored_map_and_a_late_database(start_node, mongo_ser
 
     # The node starts before the server is back (a bad parameter stops it: test_node_params).
     params = dict(mongodb_uri=mongo_server.uri, poll_rate=5.0, db_retry_s=0.5)
-    remaps = {'/yolo_store/markers': '/t_map2/markers', '/yolo_store/pom_array': '/t_map2/pom_array'}
+    remaps = {'markers': '/t_map2/markers', 'pom_array': '/t_map2/pom_array'}
     node = start_node('object_map_node', name='t_map2', params=params, remaps=remaps)
     wait_for(lambda: 'not reachable' in node.log(), 30, what='the warning about the missing server')
     mongo_server.start()
@@ -241,7 +241,7 @@ def test_a_replaced_history_is_not_hidden_by_the_stored_map(start_node, mongo_se
     store = ArrayHistory(mongo_server.uri)
     top = store_arrays(store, real_arrays[200:230])[-1]
     params = dict(mongodb_uri=mongo_server.uri, poll_rate=5.0)
-    remaps = {'/yolo_store/markers': '/t_map3/markers', '/yolo_store/pom_array': '/t_map3/pom_array'}
+    remaps = {'markers': '/t_map3/markers', 'pom_array': '/t_map3/pom_array'}
     node = start_node('object_map_node', name='t_map3', params=params, remaps=remaps)
     wait_for(lambda: 'fused 30 arrays through message_id %d' % top in node.log(), 30, what='the new history fused')
     assert 'fused through message_id 80, the history ends at 30' in node.log()
@@ -269,8 +269,8 @@ def test_stop_while_waiting_for_the_database_under_sim_time_without_clock(start_
     """use_sim_time set, no /clock and no database: stopping the node ends it cleanly with
     one log line, no ROSInterruptException traceback."""
     uri = 'mongodb://127.0.0.1:%d/?directConnection=true' % free_port()     # nothing listens there
-    remaps = {'/yolo_store/markers': '/t_map4/markers', '/yolo_store/pom_array': '/t_map4/pom_array',
-              '/yolo_store/timing': '/t_map4/timing'}
+    remaps = {'markers': '/t_map4/markers', 'pom_array': '/t_map4/pom_array',
+              'timing': '/t_map4/timing'}
     rospy_node.set_param('/use_sim_time', True)
     try:
         node = start_node('object_map_node', name='t_map4', params=dict(mongodb_uri=uri, db_retry_s=60.0),
@@ -299,7 +299,7 @@ def test_services_refuse_until_the_stored_map_is_loaded_then_answer_the_full_map
     try:
         node = start_node('object_map_node', name='t_map5', params=dict(mongodb_uri=mongo_server.uri,
                                                                          db_retry_s=0.5, evidence_enabled=False),
-                          remaps={'/yolo_store/markers': '/t_map5/markers'})
+                          remaps={'markers': '/t_map5/markers'})
         rospy.wait_for_service('/t_map5/query_objects', timeout=30)
         query = rospy.ServiceProxy('/t_map5/query_objects', QueryObjects)
         answers = [query(QueryObjectsRequest(mode='label', label=label)) for _ in range(20)]
@@ -323,7 +323,7 @@ def test_deletes_during_a_stream_of_arrays_are_never_written_back(start_node, ro
     node = start_node('object_map_node', name='t_map6',
                       params=dict(mongodb_uri=mongo_server.uri, poll_rate=100.0, evidence_enabled=False,
                                   min_times_seen=1),
-                      remaps={'/yolo_store/markers': '/t_map6/markers'})
+                      remaps={'markers': '/t_map6/markers'})
     client = ObjectMapClient('/t_map6', timeout=20)
     client.get_objects()
     stop = threading.Event()

@@ -62,7 +62,7 @@ class Rig:
                      rospy.Subscriber(ns + '/pom_array', pom_Array, self.arrays.append)]
 
     def remaps(self):
-        return {'/yolo_store/timing': self.ns + '/timing', '/yolo_store/pom_array': self.ns + '/pom_array'}
+        return {'timing': self.ns + '/timing', 'pom_array': self.ns + '/pom_array'}
 
     def params(self, **extra):
         p = {'cloud_topic': self.ns + '/cloud', 'map_frame': 'map', 'camera_frame': 'cam',

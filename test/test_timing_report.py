@@ -80,7 +80,7 @@ def test_bag_input(tmp_path):
     with rosbag.Bag(path, 'w') as bag:
         for i in range(5):
             m = timing_msg(10.0 + i, ['parse', 'detect'], [1.0, 10.0 * (i + 1)], message_id=i + 1)
-            bag.write('/yolo_store/timing', m, m.header.stamp)
+            bag.write('/timing', m, m.header.stamp)
     rows = load_bag(path)
     stats, _ = summarize(rows)
     assert {(s.stage, s.median) for s in stats} == {('parse', 1.0), ('detect', 30.0)}

@@ -83,7 +83,7 @@ echo "[demo] $DATA -> $OUT (master $ROS_MASTER_URI, database $MONGO_URI, RViz $r
 # Node logs go to demo_out/launch.log; warnings, errors and the player's progress bar to the terminal.
 roslaunch -p "${ports[0]}" yolo_store demo.launch data:="$DATA" mongodb_uri:="$MONGO_URI" \
   max_frames:="${MAX_FRAMES:-0}" \
-  wait_for:="[/yolo/detect, /database/store, /database/get_max_index, /object_map/get_objects, /demo/ready]" \
+  wait_for:="[yolo/detect, database/store, database/get_max_index, object_map/get_objects, demo/ready]" \
   > "$OUT/launch.log" &
 launch_pid=$!
 stop_launch() {

@@ -64,9 +64,9 @@ def main():
         tf_pub = tf2_ros.StaticTransformBroadcaster()
         rgb = tum.load_rgb(frame.rgb_path)
         xyz = depth_to_xyz(tum.load_depth(frame.depth_path), **tum.TUM_FR1_INTRINSICS)
-        cloud_pub = rospy.Publisher('/hsrb/head_rgbd_sensor/depth_registered/rectified_points', PointCloud2,
+        cloud_pub = rospy.Publisher('hsrb/head_rgbd_sensor/depth_registered/rectified_points', PointCloud2,
                                     queue_size=1, latch=True)
-        image_pub = rospy.Publisher('/yolo/detections_image', Image, queue_size=1, latch=True)
+        image_pub = rospy.Publisher('yolo/detections_image', Image, queue_size=1, latch=True)
         drawn = draw_detections(rgb, Detector().detect(rgb))
         display = ':%d' % (90 + os.getpid() % 9)
         procs.append(subprocess.Popen(['Xvfb', display, '-screen', '0', '1200x900x24'], start_new_session=True))

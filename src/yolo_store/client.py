@@ -27,7 +27,7 @@ class MapNotReady(RuntimeError):
 
 
 class ObjectMapClient:
-    def __init__(self, node='/object_map', timeout=10.0):
+    def __init__(self, node='object_map', timeout=10.0):
         self.node = node.rstrip('/')
         self.timeout = float(timeout)
         self._proxies = {}

@@ -18,7 +18,8 @@ from yolo_store.mapping.fusion import FusionConfig
 from yolo_store.storage.mongo_uri import MongoParams
 
 FLAT = {'flat': True}
-CLOUD_TOPIC = '/hsrb/head_rgbd_sensor/depth_registered/rectified_points'
+# Relative names: the HSR's topics at the root namespace, a robot's own in a namespace.
+CLOUD_TOPIC = 'hsrb/head_rgbd_sensor/depth_registered/rectified_points'
 CAMERA_FRAME = 'head_rgbd_sensor_rgb_frame'
 
 
@@ -53,15 +54,15 @@ class ObjectMappingParams:
     camera_frame: str = CAMERA_FRAME
     map_frame: str = 'map'
     detection_mode: str = 'service'
-    detect_service: str = '/yolo/detect'
+    detect_service: str = 'yolo/detect'
     detect_timeout: float = 8.0
-    boxes_topic: str = '/yolo/bounding_boxes'
+    boxes_topic: str = 'yolo/bounding_boxes'
     tf_timeout: float = 0.5
     max_range: float = 10.0
     estimator: str = 'cluster'
     exclude_classes: list = field(default_factory=lambda: ['person'])
-    max_index_service: str = '/database/get_max_index'
-    store_service: str = '/database/store'
+    max_index_service: str = 'database/get_max_index'
+    store_service: str = 'database/store'
     store_timeout: float = 10.0
     lift: lifting.LiftParams = field(default_factory=lifting.LiftParams, metadata=FLAT)
 
@@ -164,10 +165,10 @@ class PlayerParams:
     map_frame: str = 'map'
     camera_frame: str = CAMERA_FRAME
     cloud_topic: str = CLOUD_TOPIC
-    image_topic: str = '/hsrb/head_rgbd_sensor/rgb/image_rect_color'
-    camera_info_topic: str = '/hsrb/head_rgbd_sensor/rgb/camera_info'
+    image_topic: str = 'hsrb/head_rgbd_sensor/rgb/image_rect_color'
+    camera_info_topic: str = 'hsrb/head_rgbd_sensor/rgb/camera_info'
     depth_image_topic: str = ''
-    timing_topic: str = '/yolo_store/timing'
+    timing_topic: str = 'timing'
     depth_scale: float = TUM_CAMERA['depth_scale']
     fx: float = TUM_CAMERA['fx']
     fy: float = TUM_CAMERA['fy']

@@ -5,7 +5,7 @@
     rosrun yolo_store pom_query --near 1.0 0.5 0.8 --k 3 [cup]   # the 3 nearest (cups)
     rosrun yolo_store pom_query --nearest cup --to bottle        # the cup nearest to a bottle
 
-Calls the map's ``query_objects`` service (``--node``, default ``/object_map``) through
+Calls the map's ``query_objects`` service (``--node``, default ``object_map``, relative to the namespace) through
 ``map_client.ObjectMapClient`` and prints a table; a map still loading is waited for
 up to ``--timeout``. Exit status 0 with results (or none found), 1 when the map
 refused the query, 2 for bad arguments, 3 when the service or the ROS master is not
@@ -16,7 +16,7 @@ import datetime
 import math
 import sys
 
-DEFAULT_NODE = '/object_map'
+DEFAULT_NODE = 'object_map'
 
 
 class UsageError(ValueError):

@@ -1,4 +1,4 @@
-"""``timing_report``: median and p95 per pipeline stage from ``/yolo_store/timing`` (a CSV
+"""``timing_report``: median and p95 per pipeline stage from ``timing`` (a CSV
 recorded with ``--record`` or by the demo, or a rosbag); the figures are
 ``yolo_store.evaluation.timing``."""
 from yolo_store.evaluation.timing import TimingError, format_summary, load, plot, summarize
@@ -10,11 +10,11 @@ def run(argv=None):
     import sys
     ap = argparse.ArgumentParser(
         prog='timing_report',
-        description='Median and p95 per pipeline stage from /yolo_store/timing: a CSV recorded with '
+        description='Median and p95 per pipeline stage from the timing topic: a CSV recorded with '
                     '--record (or by the demo) or a rosbag with the topic.')
     ap.add_argument('input', nargs='?', help='timing CSV or .bag (omit with --record)')
     ap.add_argument('--png', help='also write the per-input and histogram plot to this PNG')
-    ap.add_argument('--topic', default='/yolo_store/timing')
+    ap.add_argument('--topic', default='timing', help='timing topic (default %(default)s, relative to the namespace)')
     ap.add_argument('--record', metavar='CSV', help='record the timing topic to CSV until Ctrl-C (a ROS node)')
     args, _ = ap.parse_known_args(argv)
     if args.record:

@@ -1,6 +1,6 @@
 """Per-stage timing of a run (no rospy): median and p95 per node and stage, text and PNG.
 
-Input: the ``yolo_store/StageTiming`` messages of ``/yolo_store/timing``, as a
+Input: the ``yolo_store/StageTiming`` messages of ``timing``, as a
 CSV recorded by ``timing_report --record`` or the demo (columns ``stamp, node,
 message_id, stage, ms``, one row per stage of one input), or straight from a
 rosbag that recorded the topic.
@@ -82,16 +82,19 @@ def load_csv(path):
     return rows
 
 
-def load_bag(path, topic='/yolo_store/timing'):
+def load_bag(path, topic='timing'):
+    """The rows of ``topic`` in the bag; a relative name is taken from the root namespace
+    (``timing`` is ``/timing``, a pipeline in ``robot1`` records ``/robot1/timing``)."""
     import rosbag
     rows = []
+    topic = topic if topic.startswith('/') else '/' + topic
     with rosbag.Bag(path) as bag:
         for _, msg, _ in bag.read_messages(topics=[topic]):
             rows.extend(rows_of_message(msg))
     return rows
 
 
-def load(path, topic='/yolo_store/timing'):
+def load(path, topic='timing'):
     return load_bag(path, topic) if path.endswith('.bag') else load_csv(path)
 
 

@@ -56,8 +56,8 @@ class Demo:
         self.done = False
         self.recorder = TimingRecorder(os.path.join(self.out, 'timing.csv'), args.timing_topic)
         rospy.Subscriber(args.player + '/done', Bool, self._on_done, queue_size=1)
-        self.map = ObjectMapClient('/object_map', timeout=60)
-        self.get_max_index = rospy.ServiceProxy('/database/get_max_index', GetMaxIndex)
+        self.map = ObjectMapClient('object_map', timeout=60)
+        self.get_max_index = rospy.ServiceProxy('database/get_max_index', GetMaxIndex)
         if not args.total_frames:
             args.total_frames = playable_frames(args.data, args.total_frames_limit)
         self.children = []     # processes this demo started (Xvfb, rviz)
@@ -69,7 +69,7 @@ class Demo:
     def player_alive(self):
         import rosgraph
         try:
-            rosgraph.Master(rospy.get_name()).lookupNode(self.args.player)
+            rosgraph.Master(rospy.get_name()).lookupNode(rospy.resolve_name(self.args.player))
             return True
         except rosgraph.MasterError:
             return False
@@ -81,9 +81,9 @@ class Demo:
         return demo_report.entries_from_map_objects(self.map.get_objects())
 
     def wait_restored(self):
-        """The map as the map node restored it, before any new frame (the player waits for /demo/ready)."""
+        """The map as the map node restored it, before any new frame (the player waits for demo/ready)."""
         from visualization_msgs.msg import MarkerArray
-        rospy.wait_for_message('/yolo_store/markers', MarkerArray, timeout=120)   # published after the restore
+        rospy.wait_for_message('markers', MarkerArray, timeout=120)   # published after the restore
         return self.objects()
 
     def wait_fused(self, timeout=60.0):
@@ -176,7 +176,7 @@ class Demo:
         else:
             previous_entries = []
         # The player starts once this topic exists: the restored map above is read before any new frame.
-        ready = rospy.Publisher('/demo/ready', Bool, queue_size=1, latch=True)
+        ready = rospy.Publisher('~ready', Bool, queue_size=1, latch=True)
         ready.publish(Bool(True))
         if a.rviz == 'display':
             self.start_rviz()
@@ -257,8 +257,8 @@ def main(argv=None):
     ap.add_argument('--total-frames', type=int, default=0, help='frames the player will play (for the RViz start)')
     ap.add_argument('--max-frames', dest='total_frames_limit', type=int, default=0)
     ap.add_argument('--timeout', type=float, default=1800.0)
-    ap.add_argument('--player', default='/play_tum')
-    ap.add_argument('--timing-topic', default='/yolo_store/timing')
+    ap.add_argument('--player', default='play_tum')
+    ap.add_argument('--timing-topic', default='timing')
     ap.add_argument('--package', default=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
     args = ap.parse_args(argv)
     import rosgraph

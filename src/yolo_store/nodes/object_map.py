@@ -4,8 +4,8 @@ A thin adapter over ``yolo_store.mapping.object_map.ObjectMap`` (which holds the
 policy: restore, rebuild, fusion, evidence, saves, deletes): this node reads the
 parameters, keeps a compact frame of every cloud for the evidence (pose by tf2 at
 the cloud's stamp), runs the map's update loop (polling the database at
-``poll_rate``, woken at once by ``/yolo_store/pom_array`` and by service commands),
-publishes the markers latched on ``/yolo_store/markers`` (re-published at
+``poll_rate``, woken at once by ``pom_array`` and by service commands),
+publishes the markers latched on ``markers`` (re-published at
 ``publish_rate``) and one StageTiming per update, and serves ``~get_objects``,
 ``~query_objects``, ``~delete_object`` and ``~clear_map``.
 
@@ -27,12 +27,12 @@ from yolo_store.detection.labels import canonical_label, read_names
 from yolo_store.detection.models import resolve_model_file
 from yolo_store.storage.object_store import TRASH_SUFFIX, ObjectStore
 from yolo_store.mapping.markers import MarkerBuilder
-from yolo_store.storage.mongo_uri import mask_uri, params_client_uri, short_error
+from yolo_store.storage.mongo_uri import mask_uri, short_error
 from yolo_store.msg import MapObject, StageTiming, pom_Array
 from yolo_store.mapping.object_map import DB_ERRORS, ObjectMap
 from yolo_store.mapping.existence import EvidenceError, FrameBuffer, ExistenceTracker, prepare_frame
 from yolo_store.node_params import ObjectMapParams
-from yolo_store.nodes.params import load_params
+from yolo_store.nodes.params import client_uri as node_client_uri, load_params
 from yolo_store.nodes.timing_recorder import stage_timing
 from yolo_store.mapping.query import QueryError
 from yolo_store.srv import (ClearMap, ClearMapResponse, DeleteObject, DeleteObjectResponse, GetObjects,
@@ -87,8 +87,10 @@ class _RosLog:
 class ObjectMapNode:
     def __init__(self):
         p = load_params(ObjectMapParams, 'object_map')
-        client_uri = params_client_uri(p.mongo, rospy.logerr, rospy.logwarn)   # ~mongodb_uri with the password from ~mongodb_password_env/_file
+        # ~mongodb_uri (else mongodb_store's mongodb_host/_port) with the password from ~mongodb_password_env/_file
+        client_uri, server_source = node_client_uri(p.mongo, 'object_map')
         self.uri = mask_uri(client_uri)  # what the log shows: the password masked
+        rospy.loginfo('object_map: database at %s (%s)', self.uri, server_source)
         objects_collection = p.objects_collection
         self.map_frame = p.map_frame
         self.poll_rate = p.poll_rate
@@ -121,8 +123,8 @@ class ObjectMapNode:
         self.tf_timeout = p.tf_timeout
         self.frame_downsample = p.frame_downsample
 
-        self.marker_pub = rospy.Publisher('/yolo_store/markers', MarkerArray, queue_size=1, latch=True)
-        self.timing_pub = rospy.Publisher('/yolo_store/timing', StageTiming, queue_size=50)
+        self.marker_pub = rospy.Publisher('markers', MarkerArray, queue_size=1, latch=True)
+        self.timing_pub = rospy.Publisher('timing', StageTiming, queue_size=50)
         rospy.Service('~get_objects', GetObjects, self.handle_get_objects)
         rospy.Service('~query_objects', QueryObjects, self.handle_query)
         rospy.Service('~delete_object', DeleteObject, self.handle_delete)
@@ -132,7 +134,7 @@ class ObjectMapNode:
             self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
             rospy.Subscriber(self.cloud_topic, PointCloud2, self.on_cloud, queue_size=2, buff_size=2 ** 24,
                              tcp_nodelay=True)
-        rospy.Subscriber('/yolo_store/pom_array', pom_Array, lambda _msg: self._wake.set(), queue_size=10)
+        rospy.Subscriber('pom_array', pom_Array, lambda _msg: self._wake.set(), queue_size=10)
 
     def _known_labels(self, names):
         try:

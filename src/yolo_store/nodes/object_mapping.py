@@ -4,7 +4,7 @@ boxes in the map frame (a pom_Array per cloud), stored through the database node
 One cloud at a time: parse, detect (Detect service or BoundingBoxes topic), tf2
 lookup of map <- cloud frame at the cloud's stamp, lift the boxes
 (``yolo_store.mapping.lifting``), take GetMaxIndex + 1 as message id, store through
-``/database/store`` and wait for the acknowledgement, then publish the stored
+``database/store`` and wait for the acknowledgement, then publish the stored
 array.  Clouds arriving meanwhile are dropped except the newest.  Every cloud
 received gets a StageTiming message, skipped ones with a ``skipped`` stage.
 """
@@ -223,8 +223,8 @@ class ObjectMappingNode:
         self.detect_proxy = PersistentService(self.detect_service, Detect)
         self.max_index_proxy = PersistentService(self.max_index_service, GetMaxIndex)
         self.store_proxy = PersistentService(self.store_service, StorePomArray)
-        self.array_pub = rospy.Publisher('/yolo_store/pom_array', pom_Array, queue_size=10)
-        self.timing_pub = rospy.Publisher('/yolo_store/timing', StageTiming, queue_size=50)
+        self.array_pub = rospy.Publisher('pom_array', pom_Array, queue_size=10)
+        self.timing_pub = rospy.Publisher('timing', StageTiming, queue_size=50)
 
         self._boxes_cond = threading.Condition()
         self._boxes = {}                   # image stamp (ns) -> BoundingBoxes, topic mode

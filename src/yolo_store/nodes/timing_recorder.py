@@ -8,7 +8,7 @@ from yolo_store.evaluation.timing import CsvWriter, rows_of_message
 class TimingRecorder:
     """Subscribes to the timing topic and appends every message's rows to a CSV."""
 
-    def __init__(self, path, topic='/yolo_store/timing'):
+    def __init__(self, path, topic='timing'):
         self.writer = CsvWriter(path)
         self.rows = []
         self.messages = 0
@@ -31,7 +31,7 @@ class TimingRecorder:
         self.writer.close()
 
 
-def record(path, topic='/yolo_store/timing'):
+def record(path, topic='timing'):
     """Record until shutdown (Ctrl-C); returns the rows."""
     rospy.init_node('timing_recorder', anonymous=True)
     rec = TimingRecorder(path, topic)
