@@ -1,5 +1,5 @@
-"""launch/database.launch through a real roslaunch on the session's master (in a namespace
-of its own), and the processes it runs, found by pid."""
+"""launch/database.launch (or launch/yolo_store.launch, several times) through a real roslaunch
+on the session's master, each in a namespace of its own, and the processes it runs, found by pid."""
 import os
 import signal
 import subprocess
@@ -9,15 +9,23 @@ from xml.sax.saxutils import quoteattr
 
 import rosgraph
 
-LAUNCH = '''<launch>
-  <group ns="{ns}">
-    <include file="$(find yolo_store)/launch/database.launch">
+PIPELINES = '''<launch>
+{groups}
+</launch>
+'''
+GROUP = '''  <group ns="{ns}">
+    <include file="$(find yolo_store)/launch/{launch}">
 {args}
     </include>
 {params}
-  </group>
-</launch>
-'''
+  </group>'''
+
+
+def _group(ns, launch, args, params):
+    return GROUP.format(ns=ns, launch=launch, args='\n'.join(
+        '      <arg name=%s value=%s/>' % (quoteattr(k), quoteattr(str(v))) for k, v in args.items()),
+        params='\n'.join('    <param name=%s value=%s/>' % (quoteattr(k), quoteattr(str(v)))
+                         for k, v in (params or {}).items()))
 
 
 class DatabaseLaunch:
@@ -28,20 +36,33 @@ class DatabaseLaunch:
     def __init__(self, tmp_path, ns, args, env=None, params=None):
         self.ns = ns
         path = tmp_path / ('%s.launch' % ns)
-        path.write_text(LAUNCH.format(ns=ns, args='\n'.join(
-            '      <arg name=%s value=%s/>' % (quoteattr(k), quoteattr(str(v))) for k, v in args.items()),
-            params='\n'.join('    <param name=%s value=%s/>' % (quoteattr(k), quoteattr(str(v)))
-                             for k, v in (params or {}).items())))
+        path.write_text(PIPELINES.format(groups=_group(ns, 'database.launch', args, params)))
         self.log_path = str(tmp_path / ('%s.roslaunch.out' % ns))
+        self._run(path, env)
+
+    def log(self):
+        with open(self.log_path, errors='replace') as f:
+            return f.read()
+
+    @classmethod
+    def groups(cls, tmp_path, name, groups, launch='yolo_store.launch', env=None):
+        """One roslaunch of ``launch`` included once per namespace: ``groups`` is
+        {ns: (args, params)} (params relative to the namespace, set after the include)."""
+        self = cls.__new__(cls)
+        self.ns = name
+        path = tmp_path / ('%s.launch' % name)
+        path.write_text(PIPELINES.format(groups='\n'.join(
+            _group(ns, launch, args, params) for ns, (args, params) in groups.items())))
+        self.log_path = str(tmp_path / ('%s.roslaunch.out' % name))
+        self._run(path, env)
+        return self
+
+    def _run(self, path, env):
         log = open(self.log_path, 'wb')
         self.proc = subprocess.Popen(['roslaunch', '--screen', str(path)], stdout=log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, env=dict(os.environ, PYTHONUNBUFFERED='1', **(env or {})),
                                      start_new_session=True)
         log.close()
-
-    def log(self):
-        with open(self.log_path, errors='replace') as f:
-            return f.read()
 
     def wait_for_service(self, rospy, name, timeout):
         """True once ``name`` is offered; False on timeout or when roslaunch exits first."""
