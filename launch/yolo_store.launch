@@ -10,7 +10,7 @@
   <arg name="mongodb_password_file" default="" doc="file with the password instead"/>
   <arg name="database" default="message_store" doc="database of the arrays and the map (one per environment on a shared server)"/>
   <arg name="start_server" default="true" doc="start a local MongoDB-protocol server"/>
-  <arg name="use_sim_time" default="false" doc="run every node on /clock (recorded data); sets /use_sim_time"/>
+  <arg name="use_sim_time" default="false" doc="true: every node on /clock (recorded data), sets /use_sim_time; false leaves it as it is"/>
   <arg name="cloud_topic" default="hsrb/head_rgbd_sensor/depth_registered/rectified_points"/>
   <arg name="camera_frame" default="head_rgbd_sensor_rgb_frame"/>
   <arg name="map_frame" default="map"/>
@@ -28,7 +28,8 @@
   <arg name="exclude_classes" default=""/>
   <arg name="threads" default=""/>
 
-  <param name="/use_sim_time" value="$(arg use_sim_time)"/>
+  <!-- Only when true: false leaves a /use_sim_time set by others (a bag replay) as it is. -->
+  <param if="$(arg use_sim_time)" name="/use_sim_time" value="true"/>
 
   <include file="$(find yolo_store)/launch/database.launch">
     <arg name="environment" value="$(arg environment)"/>

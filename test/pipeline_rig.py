@@ -48,8 +48,8 @@ class Pipeline:
             self.start_node('object_mapping_node', name=ns + '/object_mapping', params=mapping),
             self.start_node('object_map_node', name=ns + '/object_map', params=fusion),
         ]
-        for service in ('/database/store', '/yolo/detect', '/object_map/get_objects'):
-            self.rospy.wait_for_service(ns + service, 90)
+        for service in ('database/store', 'yolo/detect', 'object_map/get_objects'):
+            self.rospy.wait_for_service('%s/%s' % (ns, service), 90)
         return self
 
     def stop(self):
