@@ -84,7 +84,8 @@ def play(rospy, start_node, data, ns, start, launch):
     player = start_node('play_tum', name='/%s/play_tum' % ns, params=dict(
         data=data, mode='lockstep', max_frames=FRAMES, start_frame=start, cloud_topic='camera/cloud',
         image_topic='camera/image', camera_info_topic='camera/camera_info', camera_frame=ns + '_cam',
-        map_frame='map', lockstep_timeout=20.0, linger=-1,
+        # Both the mapping node and the map node (its evidence) read the cloud.
+        map_frame='map', lockstep_timeout=20.0, linger=-1, min_subscribers=2,
         wait_for=['yolo/detect', 'database/store', 'object_map/get_objects']))
     try:
         wait_for(lambda: done, 60 + 10 * FRAMES, what='%s: %d frames played (player log: %s\n%s)' % (

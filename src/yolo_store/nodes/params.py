@@ -30,11 +30,11 @@ def load_params(cls, where):
 def client_uri(mongo, where):
     """The client URI of this node's ``MongoParams`` (``~mongodb_uri``, else mongodb_store's
     ``mongodb_connection_string`` or ``mongodb_host``/``mongodb_port`` in the node's
-    namespace, else the default) and the log line naming which was used; a bad
-    mongodb_store parameter is fatal like a bad ``~`` parameter (exit status 2)."""
+    namespace, else the default) and which of those it is, for the log; a bad mongodb_store
+    parameter is fatal like a bad ``~`` parameter (exit status 2)."""
     store_values = ros_store_values(rospy.get_param)
     try:
-        uri, source = server_uri(mongo.mongodb_uri, store_values)
+        _, source = server_uri(mongo.mongodb_uri, store_values)
         return params_client_uri(mongo, rospy.logerr, rospy.logwarn, store_values), source
     except ServerParamError as e:
         rospy.logfatal('%s: %s', where, e)
