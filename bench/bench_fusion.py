@@ -107,7 +107,7 @@ def measure_start(uri, expected, topic, rebuild=False, launch=False, settled=Non
         command = ['roslaunch', 'yolo_store', 'yolo_store.launch', 'start_server:=false', 'mongodb_uri:=' + uri]
     else:
         command = [node_executable(), '__name:=bench_object_map', '_mongodb_uri:=' + uri,
-                   '_rebuild:=%s' % ('true' if rebuild else 'false'), '/yolo_store/markers:=' + topic]
+                   '_rebuild:=%s' % ('true' if rebuild else 'false'), 'markers:=' + topic]
     proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         while 'at' not in done:
@@ -177,7 +177,7 @@ def main():
                 print('restart_s_%d: %.2f' % (n, measure_start(server.uri, expected, topic)))
                 sys.stdout.flush()
                 if n == SIZES[-1]:
-                    print('startup_s_map_%d: %.2f' % (n, measure_start(server.uri, expected, '/yolo_store/markers',
+                    print('startup_s_map_%d: %.2f' % (n, measure_start(server.uri, expected, '/markers',
                                                                         launch=True)))
                     sys.stdout.flush()
                 # The most a rebuild reads: from the checkpoint before the newest.

@@ -5,7 +5,7 @@ The processing is ``yolo_store.mapping.pipeline`` (no ROS): parse, detect, lift,
 detection of the next cloud overlapping lifting and storing of the previous one
 (``~pipelined``).  This node gives it the detector (Detect service or BoundingBoxes
 topic), the tf2 lookup of map <- cloud frame at the cloud's stamp and the database
-(GetMaxIndex + 1 as message id, ``/database/store``, answered once durable), and
+(GetMaxIndex + 1 as message id, ``database/store``, answered once durable), and
 publishes each stored array.  Every cloud received gets a StageTiming message, skipped
 and dropped ones with a ``skipped`` stage.
 """
@@ -171,8 +171,8 @@ class ObjectMappingNode:
         self.detect_proxy = PersistentService(self.detect_service, Detect)
         self.max_index_proxy = PersistentService(self.max_index_service, GetMaxIndex)
         self.store_proxy = PersistentService(self.store_service, StorePomArray)
-        self.array_pub = rospy.Publisher('/yolo_store/pom_array', pom_Array, queue_size=10)
-        self.timing_pub = rospy.Publisher('/yolo_store/timing', StageTiming, queue_size=50)
+        self.array_pub = rospy.Publisher('pom_array', pom_Array, queue_size=10)
+        self.timing_pub = rospy.Publisher('timing', StageTiming, queue_size=50)
 
         self._boxes_cond = threading.Condition()
         self._boxes = {}                   # image stamp (ns) -> BoundingBoxes, topic mode
