@@ -15,6 +15,8 @@
   <arg name="camera_frame" default="head_rgbd_sensor_rgb_frame"/>
   <arg name="map_frame" default="map"/>
   <arg name="detection_mode" default="service" doc="service: call yolo/detect per cloud; topic: boxes of yolo/bounding_boxes (needs image_topic)"/>
+  <arg name="boxes_topic" default="" doc="topic mode: the BoundingBoxes topic; empty = the detector's (yolo/bounding_boxes)"/>
+  <arg name="detector" default="true" doc="start yolo_store's detector; false: the boxes come from another node (launch/darknet_ros.launch)"/>
   <arg name="rviz" default="false"/>
   <arg name="pipelined" default="true" doc="object mapping: detect the next cloud while the previous one is stored"/>
   <!-- The detector's arguments (launch/detector.launch); empty = config/detector.yaml. -->
@@ -42,7 +44,7 @@
     <arg name="start_server" value="$(arg start_server)"/>
   </include>
 
-  <include file="$(find yolo_store)/launch/detector.launch">
+  <include if="$(arg detector)" file="$(find yolo_store)/launch/detector.launch">
     <arg name="image_topic" value="$(arg image_topic)"/>
     <arg name="model" value="$(arg model)"/>
     <arg name="weights" value="$(arg weights)"/>
@@ -66,6 +68,7 @@
     <!-- The detector named darknet_ros: its service and boxes are under that name. -->
     <param if="$(arg darknet_ros_names)" name="detect_service" value="darknet_ros/detect"/>
     <param if="$(arg darknet_ros_names)" name="boxes_topic" value="darknet_ros/bounding_boxes"/>
+    <param if="$(eval boxes_topic != '')" name="boxes_topic" value="$(arg boxes_topic)"/>
   </node>
 
   <node pkg="yolo_store" type="object_map_node" name="object_map" output="screen">

@@ -195,8 +195,8 @@ def test_darknet_ros_launch_maps_the_boxes_of_a_darknet_ros_publisher(start_node
         'cloud_topic': '/t_dr/cloud', 'boxes': json.dumps([['bottle', 0.9] + list(BLEACH_BOX)])})
     cloud_pub = rospy.Publisher('/t_dr/cloud', PointCloud2, queue_size=10)
     timings, arrays = [], []
-    subs = [rospy.Subscriber('/yolo_store/timing', StageTiming, timings.append),
-            rospy.Subscriber('/yolo_store/pom_array', pom_Array, arrays.append)]
+    subs = [rospy.Subscriber('/timing', StageTiming, timings.append),
+            rospy.Subscriber('/pom_array', pom_Array, arrays.append)]
     try:
         rospy_node.wait_for_service('/database/store', 60)
         rospy_node.wait_for_service('/object_map/get_objects', 60)
