@@ -6,7 +6,8 @@ weights; leaky, linear, mish, relu, logistic, swish; grouped), ``[maxpool]``
 (darknet's asymmetric padding, e.g. the stride-1 size-2 pool of the tiny
 models), ``[route]`` (with ``groups``/``group_id``), ``[upsample]``,
 ``[shortcut]``, ``[dropout]``, ``[yolo]`` and ``[region]``. That covers
-YOLOv2-tiny, YOLOv3, YOLOv3-tiny, YOLOv3-SPP and YOLOv4-tiny.
+YOLOv2-tiny, YOLOv3, YOLOv3-tiny, YOLOv3-SPP and YOLOv4-tiny. ``LAYERS`` maps each
+section type to the small function that converts it; a new layer type is one entry.
 
 The graph takes ``images`` (1x3xHxW float32 RGB in [0, 1], H and W any
 multiple of the largest stride) and returns each detection head's raw
@@ -152,6 +153,193 @@ class _Graph:
         raise DarknetError('%s: unsupported activation %r' % (where, kind))
 
 
+class _Build:
+    """The state one layer function reads and advances: the graph, the weights still to
+    read, every layer's (tensor, channels, stride) so far and the detection heads."""
+
+    def __init__(self, cfg_path, weights_path, in_channels):
+        if not os.path.isfile(weights_path):
+            raise DarknetError('weights file %s does not exist' % weights_path)
+        self.cfg_path, self.weights_path = cfg_path, weights_path
+        self.header = _weights_header_size(weights_path)
+        self.values = np.fromfile(weights_path, dtype='<f4', offset=self.header)
+        self.extra_bytes = (os.path.getsize(weights_path) - self.header) % 4
+        self.pos = 0
+        self.g = _Graph()
+        self.layers = []     # per darknet layer: (tensor name, channels, stride)
+        self.heads = []
+        self.x, self.channels, self.stride = INPUT_NAME, in_channels, 1
+        self.index, self.where = -1, ''
+
+    def take(self, n, what):
+        if self.pos + n > self.values.size:
+            raise DarknetError(
+                '%s does not match %s: %s needs values up to %d but the file holds only %d '
+                'after its %d-byte header (are cfg and weights from the same model?)'
+                % (self.weights_path, self.cfg_path, what, self.pos + n, self.values.size, self.header))
+        out = self.values[self.pos:self.pos + n]
+        self.pos += n
+        return out
+
+    def layer_ref(self, v):
+        ref = self.index + v if v < 0 else v
+        if not 0 <= ref < self.index:
+            raise DarknetError('%s: refers to layer %d, which does not exist before it' % (self.where, v))
+        return self.layers[ref]
+
+
+def _convolutional(b, opts):
+    g, where, channels = b.g, b.where, b.channels
+    filters = option_int(opts, 'filters', 1)
+    size = option_int(opts, 'size', 1)
+    conv_stride = option_int(opts, 'stride', 1)
+    groups = option_int(opts, 'groups', 1)
+    pad = size // 2 if option_int(opts, 'pad', 0) else option_int(opts, 'padding', 0)
+    bn = option_int(opts, 'batch_normalize', 0)
+    if channels % groups or filters % groups:
+        raise DarknetError('%s: %d channels / %d filters not divisible by groups=%d'
+                           % (where, channels, filters, groups))
+    biases = b.take(filters, where + ' biases')
+    if bn:
+        scales = b.take(filters, where + ' scales')
+        mean = b.take(filters, where + ' rolling mean')
+        var = b.take(filters, where + ' rolling variance')
+    weights = b.take(filters * (channels // groups) * size * size, where + ' weights')
+    w = weights.reshape(filters, channels // groups, size, size).astype(np.float32)
+    if bn and (var < 0).any():
+        raise DarknetError('%s does not match %s: %s has negative rolling variances '
+                           '(are cfg and weights from the same model?)' % (b.weights_path, b.cfg_path, where))
+    if bn:  # darknet: scale * (x - mean) / (sqrt(var) + 1e-6) + bias
+        factor = scales / (np.sqrt(var) + np.float32(1e-6))
+        w = w * factor[:, None, None, None]
+        bias = biases - mean * factor
+    else:
+        bias = biases
+    x = g.op('Conv', [b.x, g.const('w', w.astype(np.float32)), g.const('b', bias.astype(np.float32))],
+             kernel_shape=[size, size], strides=[conv_stride, conv_stride],
+             pads=[pad] * 4, group=groups)
+    b.x = g.activation(x, opts.get('activation', 'logistic'), where)
+    b.channels, b.stride = filters, b.stride * conv_stride
+
+
+def _maxpool(b, opts):
+    size = option_int(opts, 'size', 1)
+    pool_stride = option_int(opts, 'stride', 1)
+    padding = option_int(opts, 'padding', size - 1)
+    # Darknet pads padding//2 before and the rest after; cells outside are ignored,
+    # which is what ONNX MaxPool does with its pads.
+    begin, end = padding // 2, padding - padding // 2
+    b.x = b.g.op('MaxPool', [b.x], kernel_shape=[size, size], strides=[pool_stride, pool_stride],
+                 pads=[begin, begin, end, end])
+    b.stride *= pool_stride
+
+
+def _route(b, opts):
+    g, where = b.g, b.where
+    refs = [b.layer_ref(v) for v in _ints(opts, 'layers')]
+    if not refs:
+        raise DarknetError('%s: route without layers' % where)
+    groups = option_int(opts, 'groups', 1)
+    group_id = option_int(opts, 'group_id', 0)
+    if not 0 <= group_id < groups:
+        raise DarknetError('%s: group_id=%d outside groups=%d' % (where, group_id, groups))
+    if len({r[2] for r in refs}) != 1:
+        raise DarknetError('%s: routed layers have different resolutions' % where)
+    parts, channels = [], 0
+    for name, c, _s in refs:
+        if groups > 1:
+            if c % groups:
+                raise DarknetError('%s: %d channels not divisible by groups=%d' % (where, c, groups))
+            part = c // groups
+            name = g.op('Slice', [name, g.const('start', np.array([part * group_id], np.int64)),
+                                  g.const('end', np.array([part * (group_id + 1)], np.int64)),
+                                  g.const('axis', np.array([1], np.int64))])
+            c = part
+        parts.append(name)
+        channels += c
+    b.x = parts[0] if len(parts) == 1 else g.op('Concat', parts, axis=1)
+    b.channels, b.stride = channels, refs[0][2]
+
+
+def _upsample(b, opts):
+    factor = option_int(opts, 'stride', 2)
+    scales = b.g.const('scales', np.array([1, 1, factor, factor], np.float32))
+    b.x = b.g.op('Resize', [b.x, '', scales], mode='nearest',
+                 coordinate_transformation_mode='asymmetric', nearest_mode='floor')
+    if b.stride % factor:
+        raise DarknetError('%s: upsampling by %d below stride %d' % (b.where, factor, b.stride))
+    b.stride //= factor
+
+
+def _shortcut(b, opts):
+    refs = [b.layer_ref(v) for v in _ints(opts, 'from')]
+    if len(refs) != 1:
+        raise DarknetError('%s: shortcut needs exactly one "from" layer' % b.where)
+    name, c, s = refs[0]
+    if c != b.channels or s != b.stride:
+        raise DarknetError('%s: shortcut from a layer with %d channels at stride %d onto %d at %d'
+                           % (b.where, c, s, b.channels, b.stride))
+    b.x = b.g.activation(b.g.op('Add', [b.x, name]), opts.get('activation', 'linear'), b.where)
+
+
+def _dropout(b, opts):
+    pass  # inference: the identity
+
+
+def _anchors(b, opts):
+    anchors = _floats(opts, 'anchors')
+    if len(anchors) % 2:
+        raise DarknetError('%s: odd number of anchor values' % b.where)
+    return [anchors[i:i + 2] for i in range(0, len(anchors), 2)]
+
+
+def _yolo_anchors(b, opts):
+    anchors = _anchors(b, opts)
+    mask = _ints(opts, 'mask') or list(range(option_int(opts, 'num', len(anchors))))
+    if any(m >= len(anchors) for m in mask):
+        raise DarknetError('%s: mask %s refers to missing anchors' % (b.where, mask))
+    if option_int(opts, 'new_coords', 0):
+        raise DarknetError('%s: new_coords=1 (scaled YOLOv4) is not supported' % b.where)
+    return [anchors[m] for m in mask]
+
+
+def _region_anchors(b, opts):
+    anchors = _anchors(b, opts)
+    if option_int(opts, 'coords', 4) != 4:
+        raise DarknetError('%s: only coords=4 is supported' % b.where)
+    return anchors[:option_int(opts, 'num', len(anchors))]
+
+
+def _head(kind, anchors_of):
+    """The layer function of a detection head of ``kind``; decoding reads its metadata."""
+    def layer(b, opts):
+        classes = option_int(opts, 'classes', 20)
+        head_anchors = anchors_of(b, opts)
+        if b.channels != len(head_anchors) * (5 + classes):
+            raise DarknetError('%s: the layer before has %d channels, %d anchors x (5 + %d classes) = %d expected'
+                               % (b.where, b.channels, len(head_anchors), classes,
+                                  len(head_anchors) * (5 + classes)))
+        b.x = b.g.op('Identity', [b.x], stem='head')
+        b.heads.append({'type': kind, 'output': b.x, 'anchors': head_anchors, 'classes': classes,
+                        'stride': b.stride, 'scale_x_y': _float(opts, 'scale_x_y', 1.0),
+                        'softmax': bool(option_int(opts, 'softmax', 0))})
+    return layer
+
+
+# Section type -> function(build, options) that adds the layer's nodes and sets the
+# build's current tensor, channels and stride.
+LAYERS = {
+    'convolutional': _convolutional, 'conv': _convolutional,
+    'maxpool': _maxpool, 'max': _maxpool,
+    'route': _route,
+    'upsample': _upsample,
+    'shortcut': _shortcut,
+    'dropout': _dropout,
+    'yolo': _head('yolo', _yolo_anchors),
+    'region': _head('region', _region_anchors),
+}
+
+
 def convert(cfg_path, weights_path, names=None):
     """ONNX ModelProto of a darknet cfg + weights pair.
 
@@ -164,166 +352,31 @@ def convert(cfg_path, weights_path, names=None):
     sections = parse_cfg(cfg_path)
     net = sections[0][1]
     in_channels = option_int(net, 'channels', 3)
-    if not os.path.isfile(weights_path):
-        raise DarknetError('weights file %s does not exist' % weights_path)
-    header = _weights_header_size(weights_path)
-    values = np.fromfile(weights_path, dtype='<f4', offset=header)
-    available = values.size
-    extra_bytes = (os.path.getsize(weights_path) - header) % 4
-
-    g = _Graph()
-    layers = []          # per darknet layer: (tensor name, channels, stride)
-    heads = []
-    pos = 0
-    x, channels, stride = INPUT_NAME, in_channels, 1
-
-    def take(n, what):
-        nonlocal pos
-        if pos + n > available:
-            raise DarknetError(
-                '%s does not match %s: %s needs values up to %d but the file holds only %d '
-                'after its %d-byte header (are cfg and weights from the same model?)'
-                % (weights_path, cfg_path, what, pos + n, available, header))
-        out = values[pos:pos + n]
-        pos += n
-        return out
-
+    b = _Build(cfg_path, weights_path, in_channels)
     for index, (kind, opts) in enumerate(sections[1:]):
-        where = '%s:%d [%s] (layer %d)' % (os.path.basename(cfg_path), opts['__line__'], kind, index)
+        b.index = index
+        b.where = '%s:%d [%s] (layer %d)' % (os.path.basename(cfg_path), opts['__line__'], kind, index)
+        layer = LAYERS.get(kind)
+        if layer is None:
+            raise DarknetError('%s: unsupported section [%s]' % (b.where, kind))
+        layer(b, opts)
+        b.layers.append((b.x, b.channels, b.stride))
 
-        def layer_ref(v):
-            ref = index + v if v < 0 else v
-            if not 0 <= ref < index:
-                raise DarknetError('%s: refers to layer %d, which does not exist before it' % (where, v))
-            return layers[ref]
-
-        if kind in ('convolutional', 'conv'):
-            filters = option_int(opts, 'filters', 1)
-            size = option_int(opts, 'size', 1)
-            conv_stride = option_int(opts, 'stride', 1)
-            groups = option_int(opts, 'groups', 1)
-            pad = size // 2 if option_int(opts, 'pad', 0) else option_int(opts, 'padding', 0)
-            bn = option_int(opts, 'batch_normalize', 0)
-            if channels % groups or filters % groups:
-                raise DarknetError('%s: %d channels / %d filters not divisible by groups=%d'
-                                   % (where, channels, filters, groups))
-            biases = take(filters, where + ' biases')
-            if bn:
-                scales = take(filters, where + ' scales')
-                mean = take(filters, where + ' rolling mean')
-                var = take(filters, where + ' rolling variance')
-            weights = take(filters * (channels // groups) * size * size, where + ' weights')
-            w = weights.reshape(filters, channels // groups, size, size).astype(np.float32)
-            if bn and (var < 0).any():
-                raise DarknetError('%s does not match %s: %s has negative rolling variances '
-                                   '(are cfg and weights from the same model?)' % (weights_path, cfg_path, where))
-            if bn:  # darknet: scale * (x - mean) / (sqrt(var) + 1e-6) + bias
-                factor = scales / (np.sqrt(var) + np.float32(1e-6))
-                w = w * factor[:, None, None, None]
-                b = biases - mean * factor
-            else:
-                b = biases
-            x = g.op('Conv', [x, g.const('w', w.astype(np.float32)), g.const('b', b.astype(np.float32))],
-                     kernel_shape=[size, size], strides=[conv_stride, conv_stride],
-                     pads=[pad] * 4, group=groups)
-            x = g.activation(x, opts.get('activation', 'logistic'), where)
-            channels, stride = filters, stride * conv_stride
-        elif kind in ('maxpool', 'max'):
-            size = option_int(opts, 'size', 1)
-            pool_stride = option_int(opts, 'stride', 1)
-            padding = option_int(opts, 'padding', size - 1)
-            # Darknet pads padding//2 before and the rest after; cells outside are ignored,
-            # which is what ONNX MaxPool does with its pads.
-            begin, end = padding // 2, padding - padding // 2
-            x = g.op('MaxPool', [x], kernel_shape=[size, size], strides=[pool_stride, pool_stride],
-                     pads=[begin, begin, end, end])
-            stride *= pool_stride
-        elif kind == 'route':
-            refs = [layer_ref(v) for v in _ints(opts, 'layers')]
-            if not refs:
-                raise DarknetError('%s: route without layers' % where)
-            groups = option_int(opts, 'groups', 1)
-            group_id = option_int(opts, 'group_id', 0)
-            if not 0 <= group_id < groups:
-                raise DarknetError('%s: group_id=%d outside groups=%d' % (where, group_id, groups))
-            if len({r[2] for r in refs}) != 1:
-                raise DarknetError('%s: routed layers have different resolutions' % where)
-            parts, channels = [], 0
-            for name, c, _s in refs:
-                if groups > 1:
-                    if c % groups:
-                        raise DarknetError('%s: %d channels not divisible by groups=%d' % (where, c, groups))
-                    part = c // groups
-                    name = g.op('Slice', [name, g.const('start', np.array([part * group_id], np.int64)),
-                                          g.const('end', np.array([part * (group_id + 1)], np.int64)),
-                                          g.const('axis', np.array([1], np.int64))])
-                    c = part
-                parts.append(name)
-                channels += c
-            x = parts[0] if len(parts) == 1 else g.op('Concat', parts, axis=1)
-            stride = refs[0][2]
-        elif kind == 'upsample':
-            factor = option_int(opts, 'stride', 2)
-            scales = g.const('scales', np.array([1, 1, factor, factor], np.float32))
-            x = g.op('Resize', [x, '', scales], mode='nearest',
-                     coordinate_transformation_mode='asymmetric', nearest_mode='floor')
-            if stride % factor:
-                raise DarknetError('%s: upsampling by %d below stride %d' % (where, factor, stride))
-            stride //= factor
-        elif kind == 'shortcut':
-            refs = [layer_ref(v) for v in _ints(opts, 'from')]
-            if len(refs) != 1:
-                raise DarknetError('%s: shortcut needs exactly one "from" layer' % where)
-            name, c, s = refs[0]
-            if c != channels or s != stride:
-                raise DarknetError('%s: shortcut from a layer with %d channels at stride %d onto %d at %d'
-                                   % (where, c, s, channels, stride))
-            x = g.activation(g.op('Add', [x, name]), opts.get('activation', 'linear'), where)
-        elif kind == 'dropout':
-            pass
-        elif kind in ('yolo', 'region'):
-            classes = option_int(opts, 'classes', 20)
-            anchors = _floats(opts, 'anchors')
-            if len(anchors) % 2:
-                raise DarknetError('%s: odd number of anchor values' % where)
-            anchors = [anchors[i:i + 2] for i in range(0, len(anchors), 2)]
-            if kind == 'yolo':
-                mask = _ints(opts, 'mask') or list(range(option_int(opts, 'num', len(anchors))))
-                if any(m >= len(anchors) for m in mask):
-                    raise DarknetError('%s: mask %s refers to missing anchors' % (where, mask))
-                if option_int(opts, 'new_coords', 0):
-                    raise DarknetError('%s: new_coords=1 (scaled YOLOv4) is not supported' % where)
-                head_anchors = [anchors[m] for m in mask]
-            else:
-                if option_int(opts, 'coords', 4) != 4:
-                    raise DarknetError('%s: only coords=4 is supported' % where)
-                head_anchors = anchors[:option_int(opts, 'num', len(anchors))]
-            if channels != len(head_anchors) * (5 + classes):
-                raise DarknetError('%s: the layer before has %d channels, %d anchors x (5 + %d classes) = %d expected'
-                                   % (where, channels, len(head_anchors), classes,
-                                      len(head_anchors) * (5 + classes)))
-            out = g.op('Identity', [x], stem='head')
-            heads.append({'type': kind, 'output': out, 'anchors': head_anchors, 'classes': classes,
-                          'stride': stride, 'scale_x_y': _float(opts, 'scale_x_y', 1.0),
-                          'softmax': bool(option_int(opts, 'softmax', 0))})
-        else:
-            raise DarknetError('%s: unsupported section [%s]' % (where, kind))
-        layers.append((x, channels, stride))
-
-    if pos != available or extra_bytes:
+    if b.pos != b.values.size or b.extra_bytes:
         raise DarknetError(
             '%s does not match %s: the cfg uses %d weight values but the file holds %d (+%d stray bytes) '
             'after its %d-byte header (are cfg and weights from the same model?)'
-            % (weights_path, cfg_path, pos, available, extra_bytes, header))
+            % (weights_path, cfg_path, b.pos, b.values.size, b.extra_bytes, b.header))
+    heads = b.heads
     if not heads:
         raise DarknetError('%s has no [yolo] or [region] layer' % cfg_path)
 
     graph = helper.make_graph(
-        g.nodes, os.path.splitext(os.path.basename(cfg_path))[0],
+        b.g.nodes, os.path.splitext(os.path.basename(cfg_path))[0],
         [helper.make_tensor_value_info(INPUT_NAME, TensorProto.FLOAT, [1, in_channels, 'height', 'width'])],
         [helper.make_tensor_value_info(h['output'], TensorProto.FLOAT,
                                        [1, len(h['anchors']) * (5 + h['classes']), None, None]) for h in heads],
-        g.inits)
+        b.g.inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid('', OPSET)],
                               producer_name='yolo_store.detection.darknet')
     model.ir_version = IR_VERSION
