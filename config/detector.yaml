@@ -8,6 +8,7 @@ confidence_threshold: 0.35    # objectness x class probability (the thesis value
 nms_iou: 0.45                 # boxes of one class overlapping more than this are merged
 cross_class_nms_iou: 0.7      # of boxes of different classes overlapping more than this only the best stays; 1 = keep all (darknet)
 threads: 2                    # onnxruntime threads
+providers: [CPUExecutionProvider]  # onnxruntime execution providers, preferred first; the CPU one is always the fallback
 classes: []                   # report only these classes (darknet or COCO spellings); [] = all
 exclude_classes: []           # never report these classes
 image_topic: ""               # subscribe to this image topic and publish ~bounding_boxes; "" = service only

@@ -34,6 +34,8 @@ class YoloParams:
     nms_iou: float = 0.45
     cross_class_nms_iou: float = 0.7
     threads: int = 2
+    # onnxruntime execution providers, preferred first; the CPU one is always the fallback
+    providers: list = field(default_factory=lambda: ['CPUExecutionProvider'])
     classes: list = field(default_factory=list)
     exclude_classes: list = field(default_factory=list)
     image_topic: str = ''
@@ -42,6 +44,10 @@ class YoloParams:
         for name in ('classes', 'exclude_classes'):
             if not all(isinstance(c, str) for c in getattr(self, name)):
                 raise ValueError('%s must be a list of class names, got %r' % (name, getattr(self, name)))
+        # the names themselves are checked against onnxruntime's by the detector at start-up
+        if not all(isinstance(c, str) for c in self.providers):
+            raise ValueError('providers must be a list of onnxruntime execution provider names, got %r'
+                             % (self.providers,))
         return self
 
 

@@ -30,6 +30,7 @@ from yolo_store.detection.labels import canonical_label, read_names
 from yolo_store.detection.models import DEFAULT_MODEL, DEFAULT_NAMES, describe_search_path, resolve_model_file
 
 MIN_IMAGE_SIZE = 2      # px: narrower or lower images are refused (a single row or column shows no object)
+CPU_PROVIDER = 'CPUExecutionProvider'
 
 class DetectorError(ValueError):
     """A model, names file, parameter or image the detector cannot use; the text says why."""
@@ -184,6 +185,38 @@ def nms(boxes, scores, classes, iou_threshold):
     return np.asarray(keep, dtype=np.int64)
 
 
+# --- execution providers -----------------------------------------------------------------------
+
+def resolve_providers(requested, available, known):
+    """(providers to give onnxruntime, warnings) for the ``requested`` provider names.
+
+    ``available``: what this onnxruntime build has (``onnxruntime.get_available_providers()``),
+    ``known``: every name onnxruntime knows (``get_all_providers()``). A name it does not know
+    (a typo) is a DetectorError; a known one this build lacks is left out with a warning.
+    The CPU provider always comes last, so a provider that cannot take a node or fails
+    leaves the work to the CPU.
+    """
+    if isinstance(requested, str) or not all(isinstance(p, str) for p in requested):
+        raise DetectorError('providers must be a list of onnxruntime execution provider names, got %r'
+                            % (requested,))
+    unknown = [p for p in requested if p not in known]
+    if unknown:
+        raise DetectorError('unknown onnxruntime execution provider %s; onnxruntime knows: %s'
+                            % (', '.join(map(repr, unknown)), ', '.join(known)))
+    chosen, warnings = [], []
+    for p in requested:
+        if p in chosen:
+            continue
+        if p in available:
+            chosen.append(p)
+        else:
+            warnings.append('execution provider %s is not in this onnxruntime (it has %s); left out'
+                            % (p, ', '.join(available)))
+    if CPU_PROVIDER not in chosen:
+        chosen.append(CPU_PROVIDER)
+    return chosen, warnings
+
+
 # --- detector ----------------------------------------------------------------------------------
 
 def class_colour(class_id):
@@ -220,11 +253,13 @@ class Detector:
     stride (32). classes / exclude_classes: allow / deny lists of class names.
     cross_class_nms_iou: boxes of different classes overlapping by more than this IoU
     are one box with two labels; only the best scored stays (1: keep all, as darknet).
+    providers: onnxruntime execution providers in order of preference (``resolve_providers``);
+    ``providers_used`` says which run, ``provider_warnings`` what was left out and why.
     """
 
     def __init__(self, model=DEFAULT_MODEL, weights=None, names=None, input_size=(416, 320),
                  conf_threshold=0.35, nms_iou=0.45, cross_class_nms_iou=0.7, threads=2, classes=None,
-                 exclude_classes=None):
+                 exclude_classes=None, providers=(CPU_PROVIDER,)):
         import onnx
         import onnxruntime as ort
 
@@ -290,11 +325,27 @@ class Detector:
         # Idle worker threads sleep instead of spinning: on a CPU shared with the other
         # nodes spinning threads slow everyone down (and this detector too).
         opts.add_session_config_entry('session.intra_op.allow_spinning', '0')
+        chosen, self.provider_warnings = resolve_providers(
+            list(providers), ort.get_available_providers(), ort.get_all_providers())
+        serialized = proto.SerializeToString()
         try:
-            self.session = ort.InferenceSession(proto.SerializeToString(), opts,
-                                                providers=['CPUExecutionProvider'])
+            self.session = ort.InferenceSession(serialized, opts, providers=chosen)
         except Exception as e:
-            raise DetectorError('onnxruntime cannot load %s: %s' % (self.model_path, e))
+            if chosen == [CPU_PROVIDER]:
+                raise DetectorError('onnxruntime cannot load %s: %s' % (self.model_path, e))
+            # a provider that is built in but cannot start (no GPU, missing CUDA libraries)
+            self.provider_warnings.append('onnxruntime cannot start %s (%s); running on %s'
+                                          % (', '.join(chosen[:-1]), str(e).strip().splitlines()[0],
+                                             CPU_PROVIDER))
+            try:
+                self.session = ort.InferenceSession(serialized, opts, providers=[CPU_PROVIDER])
+            except Exception as e:
+                raise DetectorError('onnxruntime cannot load %s: %s' % (self.model_path, e))
+        self.providers_used = self.session.get_providers()
+        if self.providers_used[0] != chosen[0]:
+            # onnxruntime drops a provider that fails to initialise with only a log line of its own
+            self.provider_warnings.append('%s did not start; running on %s'
+                                          % (chosen[0], ', '.join(self.providers_used)))
         self.input_name = self.session.get_inputs()[0].name
         self.output_names = [o.name for o in self.session.get_outputs()]
         if self.heads:

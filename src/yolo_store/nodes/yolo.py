@@ -42,8 +42,11 @@ class YoloNode:
             model=p.model, weights=p.weights or None, names=p.names or None,
             input_size=(p.input_width, p.input_height), conf_threshold=p.confidence_threshold,
             nms_iou=p.nms_iou, cross_class_nms_iou=p.cross_class_nms_iou, threads=p.threads,
-            classes=list(p.classes), exclude_classes=list(p.exclude_classes))
+            classes=list(p.classes), exclude_classes=list(p.exclude_classes), providers=list(p.providers))
         d = self.detector
+        for warning in d.provider_warnings:
+            rospy.logwarn('yolo: %s', warning)
+        rospy.loginfo('yolo: onnxruntime runs on %s', ', '.join(d.providers_used))
         if d.input_size_note:
             rospy.logwarn('yolo: %s; ~input_width/~input_height are ignored', d.input_size_note)
         start = time.monotonic()
