@@ -8,6 +8,16 @@ frame and the 10th percentile at 416x320 (less sensitive to other load than the
 median wall time), and
 ``darknet_c_ms_median_416x416``: Debian's original darknet (libdarknet.so, same cfg and
 weights, same frames) for the ratio. Goal: <= 25 ms at 416x320 with 2 threads.
+
+The INT8 model (``yolov3-tiny-int8.onnx``, ``yolo_store.detection.quantize``) beside the
+float one, in the same loop: ``detector_ms_median_416x320_t2_int8``, and
+``detector_box_agreement_int8``: the share of the float model's boxes on these frames
+(held out: the calibration never sees them) that the INT8 model finds too (same class,
+IoU >= 0.5), ``detector_box_agreement_int8_reverse`` the other way round, and its
+single-thread CPU time ``detector_cpu_ms_median_416x320_t1_int8``.
+``detector_speedup_vs_darknet_c``: darknet C at 416x416 over the default model at its
+default size (416x320, 2 threads); ``..._416x416`` at darknet's size, ``..._int8`` with the
+INT8 model at 416x320.
 """
 import contextlib
 import os
@@ -23,9 +33,12 @@ sys.path.insert(0, os.path.join(REPO, 'test'))
 import darknet_reference  # noqa: E402
 from yolo_store.detection.detector import Detector  # noqa: E402
 from yolo_store.detection.models import models_dir  # noqa: E402
+from yolo_store.evaluation.box_agreement import box_agreement  # noqa: E402
 from yolo_store.conversions.tum import load_rgb, read_frames  # noqa: E402
 
 FRAMES = os.path.join(REPO, '..', 'shared', 'data', 'tum_fr1_desk')
+INT8_MODEL = 'yolov3-tiny-int8.onnx'
+INT8 = 'int8'   # key of the INT8 model at 416x320 with 2 threads
 N_FRAMES = 60
 N_DARKNET = 6
 
@@ -66,15 +79,25 @@ def main():
     # spreads over all of them alike instead of hitting one.
     detectors = {(w, h, t): Detector(input_size=(w, h), threads=t)
                  for w, h in ((320, 320), (416, 320), (416, 416)) for t in (1, 2)}
+    detectors[INT8] = Detector(INT8_MODEL, input_size=(416, 320), threads=2)
     times = {key: [] for key in detectors}
+    boxes = {key: [] for key in detectors}
     for i, rgb in enumerate(images[:3] + images):
         for key, detector in detectors.items():
             t = time.perf_counter()
-            detector.detect(rgb)
+            found = detector.detect(rgb)
             if i >= 3:  # the first three are warm-up
                 times[key].append(time.perf_counter() - t)
-    for (w, h, t), values in times.items():
-        print('detector_ms_median_%dx%d_t%d: %.1f' % (w, h, t, 1000.0 * float(np.median(values))), flush=True)
+                boxes[key].append(found)
+    ms = {key: 1000.0 * float(np.median(values)) for key, values in times.items()}
+    for key, value in ms.items():
+        if key != INT8:
+            print('detector_ms_median_%dx%d_t%d: %.1f' % (key + (value,)), flush=True)
+    print('detector_ms_median_416x320_t2_int8: %.1f' % ms[INT8], flush=True)
+    for name, (ref, other) in (('', ((416, 320, 2), INT8)), ('_reverse', (INT8, (416, 320, 2)))):
+        matched, total = box_agreement(boxes[ref], boxes[other])
+        print('detector_box_agreement_int8%s: %.3f (%d of %d boxes)' % (name, matched / max(total, 1), matched, total),
+              flush=True)
     # the fastest tenth: what a frame takes when the other processes leave the CPU alone
     print('detector_ms_p10_416x320_t2: %.1f' % (1000.0 * float(np.percentile(times[(416, 320, 2)], 10))),
           flush=True)
@@ -85,13 +108,19 @@ def main():
     detector = Detector(input_size=(416, 320), threads=1)
     print('detector_cpu_ms_median_416x320_t1: %.1f'
           % median_ms(detector.detect, images, clock=time.process_time), flush=True)
+    detector = Detector(INT8_MODEL, input_size=(416, 320), threads=1)
+    print('detector_cpu_ms_median_416x320_t1_int8: %.1f'
+          % median_ms(detector.detect, images, clock=time.process_time), flush=True)
 
     models = models_dir()
     with quiet_stderr():
         ref = darknet_reference.LibDarknet(os.path.join(models, 'yolov3-tiny.cfg'),
                                  os.path.join(models, 'yolov3-tiny.weights'), 416, 416)
-        ms = median_ms(lambda rgb: ref.detect(rgb, thresh=0.35), images[:N_DARKNET], warmup=1)
-    print('darknet_c_ms_median_416x416: %.1f' % ms, flush=True)
+        darknet_ms = median_ms(lambda rgb: ref.detect(rgb, thresh=0.35), images[:N_DARKNET], warmup=1)
+    print('darknet_c_ms_median_416x416: %.1f' % darknet_ms, flush=True)
+    print('detector_speedup_vs_darknet_c: %.1f' % (darknet_ms / ms[416, 320, 2]), flush=True)
+    print('detector_speedup_vs_darknet_c_416x416: %.1f' % (darknet_ms / ms[416, 416, 2]), flush=True)
+    print('detector_speedup_vs_darknet_c_int8: %.1f' % (darknet_ms / ms[INT8]), flush=True)
 
 
 if __name__ == '__main__':

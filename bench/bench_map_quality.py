@@ -36,7 +36,9 @@ evidence of every frame's cloud):
     (and the class radius), ``no_class_sizes`` / ``no_class_radius`` / ``no_detection_rate``
     (every rule but that one), ``detection_rate_<r>`` (another min_detection_rate), and
     ``cut_views`` (the default with ``cut_views: true``; on fr1/desk the lifting's cut flags,
-    which pom_msg does not carry, are put into the boxes here).
+    which pom_msg does not carry, are put into the boxes here); on fr1/desk also
+    ``input_<W>x<H>`` (other detector input sizes) and ``int8`` (the default with the INT8
+    detector model ``yolov3-tiny-int8.onnx`` instead of the float one).
 """
 import collections
 import dataclasses
@@ -69,6 +71,7 @@ VARIANTS = (('before', 'before: none of the three rules'), ('class_radius', '+ c
             ('cut_views', 'default + cut views (cut_views: true)'),
             ('input_416x416', 'default, detector input 416 x 416'),
             ('input_640x480', 'default, detector input 640 x 480'),
+            ('int8', 'default, INT8 detector model (yolov3-tiny-int8.onnx)'),
             ('detection_rate_0.02', 'min_detection_rate 0.02'), ('detection_rate_0.05', 'min_detection_rate 0.05'),
             ('detection_rate_0.1', 'min_detection_rate 0.1'))
 RESULTS = {}   # (scene, variant) -> Score at 0.5 m
@@ -217,9 +220,12 @@ def quality_fr1_desk():
             ('detection_rate_%g' % r, plain, FusionConfig(min_detection_rate=r)) for r in (0.02, 0.05, 0.1)):
         quality('fr1_desk', variant, fuse_with_evidence(boxes, frames, config), truth)
     quality_input_sizes(frames, truth)
+    boxes = [boxes_from_array(a)[0] for a in tum_pom_arrays(step=1, model=INT8_MODEL)]
+    quality('fr1_desk', 'int8', fuse_with_evidence(boxes, frames, FusionConfig()), truth)
 
 
 INPUT_SIZES = ((416, 320), (416, 416), (640, 480))
+INT8_MODEL = 'yolov3-tiny-int8.onnx'
 
 
 def quality_input_sizes(frames, truth):

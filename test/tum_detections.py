@@ -15,6 +15,7 @@ from yolo_store.mapping import lifting
 from yolo_store.conversions import tum
 from yolo_store.conversions.cloud import depth_to_xyz
 from yolo_store.detection.detector import Detector
+from yolo_store.detection.models import DEFAULT_MODEL
 from yolo_store.nodes.object_mapping import build_pom_array
 from yolo_store.conversions.transforms import pose_to_matrix
 from yolo_store.nodes.yolo import boxes_message
@@ -23,28 +24,30 @@ from yolo_store.nodes.yolo import boxes_message
 NODE_THRESHOLD = 0.35   # the detector node's confidence_threshold
 
 
-def tum_pom_arrays(step=1, conf_threshold=0.25, map_frame='map', class_sizes=False, input_size=(416, 320)):
+def tum_pom_arrays(step=1, conf_threshold=0.25, map_frame='map', class_sizes=False, input_size=(416, 320),
+                   model=DEFAULT_MODEL):
     """One pom_Array (message_id 0) per ``step``-th frame with a ground-truth pose.
 
     The detector threshold is below the map's 0.35, so the map's own confidence
     filter has boxes to drop.  ``class_sizes``: the lifting's size fit (as the node);
-    ``input_size``: the detector's network input (width, height).
+    ``input_size``: the detector's network input (width, height); ``model``: its model.
     """
-    return _tum_lifted(step, conf_threshold, map_frame, class_sizes, input_size)[0]
+    return _tum_lifted(step, conf_threshold, map_frame, class_sizes, input_size, model)[0]
 
 
-def tum_cut_flags(step=1, conf_threshold=0.25, map_frame='map', class_sizes=False, input_size=(416, 320)):
+def tum_cut_flags(step=1, conf_threshold=0.25, map_frame='map', class_sizes=False, input_size=(416, 320),
+                  model=DEFAULT_MODEL):
     """Per array of ``tum_pom_arrays`` the ``lifting.Lifted.cut`` of each of its msgs (its
     2D box touched the image border), which the pom_msg does not carry."""
-    return _tum_lifted(step, conf_threshold, map_frame, class_sizes, input_size)[1]
+    return _tum_lifted(step, conf_threshold, map_frame, class_sizes, input_size, model)[1]
 
 
-@functools.lru_cache(maxsize=4)
-def _tum_lifted(step, conf_threshold, map_frame, class_sizes, input_size):
+@functools.lru_cache(maxsize=6)
+def _tum_lifted(step, conf_threshold, map_frame, class_sizes, input_size, model):
     folder = shared_data('tum_fr1_desk')
     frames = tum.read_frames(folder)
     trajectory = tum.Trajectory.load(shared_data('tum_fr1_desk', 'groundtruth.txt'))
-    detector = Detector(conf_threshold=conf_threshold, input_size=input_size)
+    detector = Detector(model, conf_threshold=conf_threshold, input_size=input_size)
     params = lifting.LiftParams(class_sizes=class_sizes)
     arrays, cuts = [], []
     for frame in frames[::step]:
