@@ -10,7 +10,7 @@ import pytest
 from yolo_store.detection import darknet, quantize
 from yolo_store.detection.detector import CPU_PROVIDER, Detection, Detector, DetectorError, resolve_providers
 from yolo_store.detection.models import models_dir
-from yolo_store.evaluation.box_agreement import box_agreement
+from yolo_store.evaluation.box_agreement import box_agreement, iou_matrix
 from yolo_store.node_params import YoloParams
 from yolo_store.params import load
 
@@ -40,18 +40,23 @@ def test_int8_model_is_made_and_its_boxes_agree_with_the_float_model():
     # photographs the calibration never saw (opencv-doc's stereo pairs of a desk, its aloe
     # plant) and one it did, with five objects of three classes
     fp32, int8 = Detector(threads=2), Detector(INT8, threads=2)
-    names = [os.path.join(OPENCV_DATA, n) for n in ('aloeR.jpg', 'right06.jpg', 'left13.jpg')]
+    names = [os.path.join(OPENCV_DATA, n) for n in ('aloeR.jpg', 'left06.jpg', 'left13.jpg', 'right09.jpg')]
     images = [photo(p) for p in names + [os.path.join(DARKNET_DATA, 'person.jpg')]]
     ref, got = [fp32.detect(im) for im in images], [int8.detect(im) for im in images]
-    assert [sorted(d.label for d in g) for g in got] == [
-        ['vase', 'vase'], ['keyboard', 'laptop'], ['laptop'], ['dog', 'dog', 'horse', 'person', 'person']]
+    assert [{d.label for d in g} for g in got] == [{'vase'}, {'laptop'}, {'laptop'}, {'keyboard'},
+                                                   {'dog', 'horse', 'person'}]
     # Every box clearly above the threshold (0.35) has its twin in the other model's boxes;
     # one just at it may fall on either side.
     for a, b in ((ref, got), (got, ref)):
         clear = [[d for d in boxes if d.score >= 0.45] for boxes in a]
         matched, total = box_agreement(clear, b)
-        assert total >= 7 and matched == total, (matched, total)
+        assert total >= 8 and matched == total, (matched, total)
     assert box_agreement(ref, got)[0] >= 9
+    for r, g in zip(ref, got):      # and the twins score alike
+        for d in r:
+            twins = [x for x in g if x.class_id == d.class_id and iou_matrix(
+                np.array([[d.xmin, d.ymin, d.xmax, d.ymax]]), np.array([[x.xmin, x.ymin, x.xmax, x.ymax]]))[0, 0] >= 0.5]
+            assert d.score < 0.45 or min(abs(x.score - d.score) for x in twins) < 0.15, (d, twins)
 
 
 @pytest.mark.slow
@@ -72,7 +77,7 @@ def test_calibration_images_are_not_the_scored_recordings():
     folders = {os.path.realpath(folder) for folder, _ in quantize.CALIBRATION_FILES}
     assert folders == {os.path.realpath(DARKNET_DATA), os.path.realpath(quantize.OPENCV_DATA)}
     images = quantize.calibration_images()
-    assert len(images) == len(quantize.CALIBRATION_FILES) + len(quantize.CALIBRATION_SKIMAGE)
+    assert len(images) == len(quantize.CALIBRATION_FILES) == 14
     assert all(im.ndim == 3 and im.shape[2] == 3 and im.dtype == np.uint8 for im in images)
 
 

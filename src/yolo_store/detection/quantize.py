@@ -8,7 +8,7 @@ QOperator format (QLinearConv), weights int8 per output channel, activations uin
 min/max ranges from calibration images letterboxed as the detector letterboxes them.
 ``reduce_range`` (7-bit weights): without it the uint8 x int8 products of AVX2 CPUs
 without VNNI saturate and half the boxes change (doc/detector.md). The calibration
-images are ones Debian packages and scikit-image ship (never the recorded sequences the
+images are photographs Debian packages ship (never the recorded sequences the
 map is scored on); the result is the same file on every run.
 """
 import argparse
@@ -18,6 +18,7 @@ import sys
 
 import numpy as np
 
+from yolo_store.conversions.tum import load_rgb
 from yolo_store.detection.detector import Letterbox
 
 DARKNET_DATA = '/usr/share/darknet/data'
@@ -27,8 +28,6 @@ CALIBRATION_FILES = tuple((DARKNET_DATA, n) for n in (
     'dog.jpg', 'eagle.jpg', 'giraffe.jpg', 'horses.jpg', 'kite.jpg', 'person.jpg', 'scream.jpg')) + tuple(
     (OPENCV_DATA, n) for n in (
         'home.jpg', 'fruits.jpg', 'messi5.jpg', 'baboon.jpg', 'box_in_scene.png', 'board.jpg', 'building.jpg'))
-# images bundled with scikit-image (skimage.data, no download)
-CALIBRATION_SKIMAGE = ('astronaut', 'coffee', 'chelsea', 'rocket')
 CALIBRATION_SIZE = (416, 320)       # the detector's default input (width, height)
 QUANTIZED_FROM_KEY = 'quantized_from_sha256'
 
@@ -39,20 +38,13 @@ class QuantizeError(RuntimeError):
 
 def calibration_images():
     """The calibration images as (H, W, 3) uint8 RGB, always in the same order."""
-    import skimage.data
-    import skimage.io
     images = []
     for folder, name in CALIBRATION_FILES:
         path = os.path.join(folder, name)
         if not os.path.isfile(path):
             raise QuantizeError('calibration image %s is missing (Debian packages darknet and opencv-doc, '
                                 'tools/apt-packages.txt)' % path)
-        image = skimage.io.imread(path)
-        if image.ndim == 2:     # a grey photograph
-            image = np.repeat(image[..., None], 3, axis=2)
-        images.append(np.ascontiguousarray(image[..., :3], dtype=np.uint8))
-    for name in CALIBRATION_SKIMAGE:
-        images.append(np.ascontiguousarray(getattr(skimage.data, name)()[..., :3]))
+        images.append(load_rgb(path))
     return images
 
 
