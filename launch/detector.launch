@@ -16,6 +16,7 @@
   <arg name="classes" default="" doc="YAML list of the only classes reported, e.g. [cup, bottle]; empty = config/detector.yaml"/>
   <arg name="exclude_classes" default="" doc="YAML list of classes never reported; empty = config/detector.yaml"/>
   <arg name="threads" default="" doc="onnxruntime threads; empty = config/detector.yaml"/>
+  <arg name="providers" default="" doc="YAML list of onnxruntime execution providers, e.g. [CUDAExecutionProvider]; empty = config/detector.yaml"/>
 
   <node pkg="yolo_store" type="yolo_node" name="$(eval 'darknet_ros' if darknet_ros_names else 'yolo')"
         output="screen" respawn="true" respawn_delay="2">
@@ -31,5 +32,6 @@
     <param if="$(eval arg('threads') != '')" name="threads" type="int" value="$(arg threads)"/>
     <rosparam if="$(eval arg('classes') != '')" param="classes" subst_value="true">$(arg classes)</rosparam>
     <rosparam if="$(eval arg('exclude_classes') != '')" param="exclude_classes" subst_value="true">$(arg exclude_classes)</rosparam>
+    <rosparam if="$(eval arg('providers') != '')" param="providers" subst_value="true">$(arg providers)</rosparam>
   </node>
 </launch>

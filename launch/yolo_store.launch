@@ -30,6 +30,7 @@
   <arg name="classes" default=""/>
   <arg name="exclude_classes" default=""/>
   <arg name="threads" default=""/>
+  <arg name="providers" default=""/>
   <arg name="darknet_ros_names" default="false" doc="the detector publishes as darknet_ros does, as node darknet_ros"/>
 
   <!-- Only when true: false leaves a /use_sim_time set by others (a bag replay) as it is. -->
@@ -55,6 +56,7 @@
     <arg name="classes" value="$(arg classes)"/>
     <arg name="exclude_classes" value="$(arg exclude_classes)"/>
     <arg name="threads" value="$(arg threads)"/>
+    <arg name="providers" value="$(arg providers)"/>
     <arg name="darknet_ros_names" value="$(arg darknet_ros_names)"/>
   </include>
 
