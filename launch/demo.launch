@@ -36,6 +36,8 @@
     <arg name="camera_frame" value="$(arg camera_frame)"/>
     <arg name="rviz" value="$(arg rviz)"/>
     <arg name="pipelined" value="$(arg pipelined)"/>
+    <!-- The frames the player has out may both arrive before the detector takes one. -->
+    <arg name="waiting_clouds" value="$(arg frames_in_flight)"/>
   </include>
 
   <node pkg="yolo_store" type="play_tum" name="play_tum" output="screen">
@@ -55,6 +57,9 @@
     <rosparam param="wait_for" subst_value="true">$(arg wait_for)</rosparam>
     <!-- Frames are acknowledged by the mapping node (other nodes may report timings too). -->
     <param name="lockstep_node" value="object_mapping"/>
+    <!-- The mapping node and the map node (its evidence) both read the cloud: the first
+         frame waits for both, not for whichever subscribed first. -->
+    <param name="min_subscribers" value="2"/>
     <!-- The clock runs on after the last frame, so RViz and timers keep working. -->
     <param name="linger" value="-1"/>
   </node>

@@ -19,6 +19,7 @@
   <arg name="detector" default="true" doc="start yolo_store's detector; false: the boxes come from another node (launch/darknet_ros.launch)"/>
   <arg name="rviz" default="false"/>
   <arg name="pipelined" default="true" doc="object mapping: detect the next cloud while the previous one is stored"/>
+  <arg name="waiting_clouds" default="1" doc="object mapping: clouds waiting for the detector (1: newest wins; a lock-step player's frames in flight)"/>
   <!-- The detector's arguments (launch/detector.launch); empty = config/detector.yaml. -->
   <arg name="image_topic" default="" doc="image topic the detector also detects on continuously; empty = service only"/>
   <arg name="model" default="yolov3-tiny.onnx"/>
@@ -66,6 +67,7 @@
     <param name="camera_frame" value="$(arg camera_frame)"/>
     <param name="map_frame" value="$(arg map_frame)"/>
     <param name="pipelined" value="$(arg pipelined)"/>
+    <param name="waiting_clouds" value="$(arg waiting_clouds)"/>
     <param name="detection_mode" value="$(arg detection_mode)"/>
     <!-- The detector named darknet_ros: its service and boxes are under that name. -->
     <param if="$(arg darknet_ros_names)" name="detect_service" value="darknet_ros/detect"/>

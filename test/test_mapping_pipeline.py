@@ -106,10 +106,10 @@ def test_bad_clouds_and_failing_parts_are_skipped_with_the_reason():
     assert db.arrays == []
 
 
-def run(pipelined, db, detect=lambda header, rgb: []):
+def run(pipelined, db, detect=lambda header, rgb: [], **options):
     reports, logs = [], []
     p = MappingPipeline(mapper(db, detect), reports.append, pipelined=pipelined,
-                        log=lambda level, text: logs.append((level, text)))
+                        log=lambda level, text: logs.append((level, text)), **options)
     return p, reports, logs
 
 
@@ -191,7 +191,7 @@ def test_serial_mode_takes_the_next_cloud_only_after_the_store():
         wait_for(lambda: db.storing == [1.0], 5, what='cloud 1 in the store')
         p.submit(cloud(2.0))
         p.submit(cloud(3.0))                 # replaces 2, which is never detected
-        assert detected == [1.0] and p._pending.header.stamp.to_sec() == 3.0
+        assert detected == [1.0] and [c.header.stamp.to_sec() for c in p._pending] == [3.0]
         db.hold.set()
         wait_for(p.idle, 5, what='all clouds reported')
     finally:
@@ -200,3 +200,38 @@ def test_serial_mode_takes_the_next_cloud_only_after_the_store():
     assert [(r.header.stamp.to_sec(), r.message_id, r.dropped) for r in reports] == [
         (2.0, 0, True), (1.0, 1, False), (3.0, 2, False)]
     assert detected == [1.0, 3.0]
+
+
+@pytest.mark.parametrize('waiting_clouds, stored', [(1, [1.0, 3.0]), (2, [1.0, 2.0, 3.0])])
+def test_clouds_arriving_together_before_the_detector_takes_one(waiting_clouds, stored):
+    """A lock-step player with two frames in flight sends two clouds back to back; both can
+    arrive before the detect thread has taken the first.  With waiting_clouds 2 neither is
+    lost; with 1 (newest wins, a camera) the older one is dropped and reported."""
+    db = Database()
+    busy, release = threading.Event(), threading.Event()
+
+    def detect(header, rgb):
+        if header.stamp.to_sec() == 1.0:
+            busy.set()
+            release.wait(5)
+        return []
+
+    p, reports, logs = run(True, db, detect, waiting_clouds=waiting_clouds)
+    try:
+        p.submit(cloud(1.0))
+        wait_for(busy.is_set, 5, what='cloud 1 in the detector')
+        p.submit(cloud(2.0))
+        p.submit(cloud(3.0))
+        release.set()
+        wait_for(p.idle, 5, what='all clouds reported')
+    finally:
+        release.set()
+        p.close()
+    assert [a.header.stamp.to_sec() for a in db.arrays] == stored
+    assert p.counts['dropped'] == 3 - len(stored)
+    assert [r.header.stamp.to_sec() for r in reports if r.dropped] == ([2.0] if waiting_clouds == 1 else [])
+
+
+def test_waiting_clouds_below_one_is_refused():
+    with pytest.raises(ValueError, match='waiting_clouds must be >= 1, got 0'):
+        run(True, Database(), waiting_clouds=0)

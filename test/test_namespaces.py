@@ -25,7 +25,9 @@ def test_two_pipelines_in_two_namespaces_keep_their_maps_apart(rospy_node, start
     rospy = rospy_node
     data = shared_data('tum_fr1_desk')
     groups = {ns: (dict(environment=env, database=env, mongodb_uri=mongo_server.uri, start_server='false',
-                        use_sim_time='true', cloud_topic='camera/cloud', camera_frame=ns + '_cam'),
+                        use_sim_time='true', cloud_topic='camera/cloud', camera_frame=ns + '_cam',
+                        # the player's two frames in flight may both arrive before detection starts
+                        waiting_clouds='2'),
                    # After the include: every object the few frames give is served.
                    {'object_map/min_times_seen': 1, 'object_map/poll_rate': 5.0})
               for ns, (env, _) in ROBOTS.items()}

@@ -72,9 +72,12 @@ class ObjectMappingParams:
     store_service: str = 'database/store'
     store_timeout: float = 10.0
     pipelined: bool = True
+    waiting_clouds: int = 1
     lift: lifting.LiftParams = field(default_factory=lifting.LiftParams, metadata=FLAT)
 
     def check(self):
+        if self.waiting_clouds < 1:
+            raise ValueError('waiting_clouds must be >= 1, got %r' % (self.waiting_clouds,))
         if self.estimator not in lifting.ESTIMATORS:
             raise ValueError('estimator must be one of %s, got %r' % (', '.join(lifting.ESTIMATORS), self.estimator))
         if self.detection_mode not in ('service', 'topic'):

@@ -235,14 +235,20 @@ class MappingPipeline:
 
     pipelined: detection of the next cloud overlaps lifting and storing of the previous
     one (two threads); False: one thread does a cloud from start to end before it takes
-    the next.  ``counts``: clouds received, stored, skipped, dropped.
+    the next.  waiting_clouds: clouds kept waiting for the detector, the oldest dropped
+    beyond them (1: newest wins, a camera; a lock-step player with k frames in flight
+    loses none with k, since the k it has out may both arrive before the detector takes
+    one).  ``counts``: clouds received, stored, skipped, dropped.
     """
 
-    def __init__(self, mapper, report, pipelined=True, log=_quiet):
+    def __init__(self, mapper, report, pipelined=True, log=_quiet, waiting_clouds=1):
+        if waiting_clouds < 1:
+            raise ValueError('waiting_clouds must be >= 1, got %r' % (waiting_clouds,))
         self.mapper, self.report, self.pipelined, self.log = mapper, report, pipelined, log
+        self.waiting_clouds = waiting_clouds
         self.counts = collections.Counter(received=0, stored=0, skipped=0, dropped=0)
         self._cond = threading.Condition()
-        self._pending = None                  # newest cloud waiting for the detect thread
+        self._pending = collections.deque()   # clouds waiting for the detect thread, oldest first
         self._detected = collections.deque()  # at most one cloud between the halves
         self._stop = False
         self._busy = 0                        # clouds taken by a thread and not yet reported
@@ -253,10 +259,11 @@ class MappingPipeline:
             t.start()
 
     def submit(self, cloud):
-        """Queue a cloud; a cloud still waiting for the detector is dropped (returned)."""
+        """Queue a cloud; beyond ``waiting_clouds`` the oldest waiting one is dropped (returned)."""
         with self._cond:
             self.counts['received'] += 1
-            dropped, self._pending = self._pending, cloud
+            self._pending.append(cloud)
+            dropped = self._pending.popleft() if len(self._pending) > self.waiting_clouds else None
             if dropped is not None:
                 self.counts['dropped'] += 1
             self._cond.notify_all()
@@ -269,7 +276,7 @@ class MappingPipeline:
     def idle(self):
         """True when every cloud submitted has been reported."""
         with self._cond:
-            return self._pending is None and not self._detected and not self._busy
+            return not self._pending and not self._detected and not self._busy
 
     def close(self, timeout=5.0):
         with self._cond:
@@ -301,11 +308,11 @@ class MappingPipeline:
             with self._cond:
                 # A cloud is taken only when the one detected before it is in the store: a
                 # newer cloud arriving meanwhile replaces it, rather than a stale one waiting.
-                while (self._pending is None or self._detected) and not self._stop:
+                while (not self._pending or self._detected) and not self._stop:
                     self._cond.wait()
                 if self._stop:
                     return
-                cloud, self._pending = self._pending, None
+                cloud = self._pending.popleft()
                 self._busy += 1
             d = self._guarded(self.mapper.detect, cloud.header, cloud)
             if not self.pipelined:

@@ -183,7 +183,8 @@ class ObjectMappingNode:
             MapperConfig(map_frame=self.map_frame, camera_frame=self.camera_frame, max_range=self.max_range,
                          estimator=self.estimator, exclude_classes=frozenset(self.exclude_classes), lift=self.params),
             self._detect, self._lookup, self._store, log)
-        self.pipeline = MappingPipeline(self.mapper, self._report, pipelined=self.pipelined, log=log)
+        self.pipeline = MappingPipeline(self.mapper, self._report, pipelined=self.pipelined, log=log,
+                                        waiting_clouds=p.waiting_clouds)
         rospy.on_shutdown(self.pipeline.close)
         rospy.Subscriber(self.cloud_topic, PointCloud2, self._on_cloud, queue_size=2, buff_size=2 ** 24)
         rospy.loginfo('object_mapping: clouds from %s, detection by %s %s, estimator "%s", map frame "%s"',
