@@ -7,16 +7,18 @@ attributes (``fusion.FusedObject``, ``MapObject`` messages).  Fields read: ``id`
 ``weight``, ``belief``, ``removed``.  Results are the given objects themselves, with
 their distances, so the caller converts them to its own reply type.
 
-Labels are compared through ``detector.canonical_label`` (the one alias table:
+Labels are compared through ``labels.canonical_label`` (the one alias table:
 COCO spellings such as "dining table", "tv", "couch" are the darknet "diningtable",
-"tvmonitor", "sofa"), case-insensitively, with spaces, "_" and "-" ignored.
+"tvmonitor", "sofa"), case-insensitively, with spaces, "_" and "-" ignored; a word
+that is no label is looked up in ``labels.USER_SYNONYMS`` ("mug" is a cup), and an
+unknown one is answered with the closest known labels.
 """
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from yolo_store.detection.labels import canonical_label
+from yolo_store.detection.labels import canonical_label, suggestions, user_label
 
 MODES = ('label', 'radius', 'nearest', 'relative')
 
@@ -83,17 +85,21 @@ def _live(objects, include_removed):
 
 
 def _check_label(objects, label, known_labels, what='label'):
-    """Key of a label that the map or the detector knows; QueryError otherwise."""
+    """Key of the label that the map or the detector knows for a typed word (itself, an
+    alias or a user synonym: ``labels.user_label``); QueryError otherwise, with the
+    closest known labels."""
     if not str(label).strip():
         raise QueryError('%s is empty' % what)
-    key = label_key(label)
-    known = {label_key(attribute(o, 'label', '')) for o in objects} | {label_key(n) for n in known_labels}
-    if key not in known:
-        in_map = sorted({str(attribute(o, 'label', '')) for o in objects})
+    in_map = sorted({str(attribute(o, 'label', '')) for o in objects})
+    known = in_map + [str(n) for n in known_labels]
+    found = user_label(label, known)
+    if found is None:
+        close = suggestions(label, known)
         raise QueryError('unknown %s %r: no object in the map has it and the detector does not '
-                         'know it (labels in the map: %s)'
-                         % (what, label, ', '.join(in_map) if in_map else 'none, the map is empty'))
-    return key
+                         'know it%s (labels in the map: %s)'
+                         % (what, label, '; did you mean: %s' % ', '.join(close) if close else '',
+                            ', '.join(in_map) if in_map else 'none, the map is empty'))
+    return label_key(found)
 
 
 def _check_k(k, need):
