@@ -27,6 +27,8 @@ add_service_files(FILES
   Detect.srv
   GetMaxIndex.srv
   GetObjects.srv
+  QueryChanges.srv
+  QueryHistory.srv
   QueryObjects.srv
   StorePomArray.srv
 )

@@ -47,6 +47,15 @@ frame_downsample: 2                # keep every 2nd pixel of every 2nd row of a 
 frame_buffer: 60                   # clouds kept until their pom_Array is fused ...
 frame_buffer_s: 5.0                # ... for at most this many seconds
 names: coco.names                  # detector class names: a query for one absent from the map answers "none"
+# The map's memory (doc/queries.md): where objects are, their history.
+support_tolerance: 0.05            # m between a box bottom and its support's top (depth noise + box bottom error)
+support_min_overlap: 0.5           # share of the footprint over the support
+next_to_distance: 0.5              # m between two boxes that are next to each other
+planes_enabled: true               # horizontal planes from the clouds: supports the detector has no class for
+plane_period_s: 2.0                # s of cloud stamps between two clouds searched for planes
+plane_min_area: 0.05               # m^2; smaller horizontal patches are no support
+history_limit: 20                  # sightings per object answered when a request asks for 0
+history_max_arrays: 2000           # stored arrays read at most per object for its sightings
 evidence:
   margin: 0.1                      # m beyond the object's far side that counts as free space
   size_factor: 1.0                 # times the object's half extent along the viewing ray

@@ -5,6 +5,8 @@
     cups = client.query(label='cup').objects    # yolo_store/MapObject messages
     everything = client.get_objects()
     client.delete(cups[0].id)
+    client.history('cup').histories             # sightings and removals, in words
+    client.changes('2h').lines                  # appeared, moved, removed since then
 
 Every call waits up to ``timeout`` seconds for the service to exist and for the map
 to be loaded (the node answers "map not loaded yet (...)" until then) and raises
@@ -17,7 +19,8 @@ import rospy
 from geometry_msgs.msg import Point
 
 from yolo_store.mapping.object_map import NOT_LOADED   # the start of the node's answers before the map is loaded
-from yolo_store.srv import ClearMap, DeleteObject, GetObjects, QueryObjects, QueryObjectsRequest
+from yolo_store.srv import (ClearMap, DeleteObject, GetObjects, QueryChanges, QueryHistory, QueryObjects,
+                            QueryObjectsRequest)
 
 POLL_S = 0.1
 
@@ -74,11 +77,24 @@ class ObjectMapClient:
         those that left it on evidence (``removed`` true)."""
         return self._call('get_objects', GetObjects, lambda _r: '', include_removed).objects
 
-    def query(self, mode='label', label='', point=(0.0, 0.0, 0.0), radius=0.0, k=0, reference_label=''):
-        """A QueryObjects reply (``success``, ``message``, ``objects``, ``distances``)."""
+    def query(self, mode='label', label='', point=(0.0, 0.0, 0.0), radius=0.0, k=0, reference_label='',
+              support_label=''):
+        """A QueryObjects reply (``success``, ``message``, ``objects``, ``distances``,
+        ``places``); ``support_label``: only objects on an object of that label (or on a
+        "surface", the "floor")."""
         req = QueryObjectsRequest(mode=mode, label=label, point=Point(*point), radius=radius, k=k,
-                                  reference_label=reference_label)
+                                  reference_label=reference_label, support_label=support_label)
         return self._call('query_objects', QueryObjects, self._not_loaded, req)
+
+    def history(self, target, limit=0):
+        """A QueryHistory reply for an object id or a label: ``objects`` (removed ones
+        with ``removed``), ``histories`` (text), the sightings."""
+        return self._call('query_history', QueryHistory, self._not_loaded, str(target), int(limit))
+
+    def changes(self, since):
+        """A QueryChanges reply: what appeared, moved or was removed since ``since``
+        ("2h", "30min", an ISO time)."""
+        return self._call('query_changes', QueryChanges, self._not_loaded, str(since))
 
     def delete(self, object_id):
         """Move one object to the trash: a DeleteObject reply (``success``, ``message``)."""

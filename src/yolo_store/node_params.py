@@ -15,6 +15,7 @@ from yolo_store.detection.models import DEFAULT_MODEL
 from yolo_store.mapping import lifting
 from yolo_store.mapping.existence import EvidenceParams, ExistenceParams
 from yolo_store.mapping.fusion import FusionConfig
+from yolo_store.mapping.relations import RelationParams
 from yolo_store.storage.mongo_uri import MongoParams
 
 FLAT = {'flat': True}
@@ -140,6 +141,15 @@ class ObjectMapParams:
     frame_buffer: int = 60
     frame_buffer_s: float = 5.0
     names: str = 'coco.names'
+    # The map's memory (doc/queries.md): relations, surfaces, history.
+    support_tolerance: float = 0.05
+    support_min_overlap: float = 0.5
+    next_to_distance: float = 0.5
+    planes_enabled: bool = True
+    plane_period_s: float = 2.0
+    plane_min_area: float = 0.05
+    history_limit: int = 20
+    history_max_arrays: int = 2000
     evidence: EvidenceParams = field(default_factory=EvidenceParams)
     existence: ExistenceParams = field(default_factory=ExistenceParams)
 
@@ -149,7 +159,17 @@ class ObjectMapParams:
                 raise ValueError('%s must be > 0, got %r' % (name, getattr(self, name)))
         if self.max_arrays_per_update < 1:
             raise ValueError('max_arrays_per_update must be >= 1, got %r' % (self.max_arrays_per_update,))
+        self.relations()   # fails fast on a bad relation parameter
+        for name in ('history_limit', 'history_max_arrays'):
+            if getattr(self, name) < 1:
+                raise ValueError('%s must be >= 1, got %r' % (name, getattr(self, name)))
+        if not self.plane_period_s >= 0:
+            raise ValueError('plane_period_s must be >= 0, got %r' % (self.plane_period_s,))
         return self
+
+    def relations(self):
+        return RelationParams(support_tolerance=self.support_tolerance, support_min_overlap=self.support_min_overlap,
+                              next_to_distance=self.next_to_distance, plane_min_area=self.plane_min_area).check()
 
 
 @dataclass

@@ -4,6 +4,9 @@
     rosrun yolo_store pom_query --near 1.0 0.5 0.8 --radius 0.5  # within 0.5 m of a point
     rosrun yolo_store pom_query --near 1.0 0.5 0.8 --k 3 [cup]   # the 3 nearest (cups)
     rosrun yolo_store pom_query --nearest cup --to bottle        # the cup nearest to a bottle
+    rosrun yolo_store pom_query mug --on table                   # cups standing on a diningtable
+    rosrun yolo_store pom_query --history cup                    # sightings, removals, last seen
+    rosrun yolo_store pom_query --changes-since 2h               # appeared, moved, removed
 
 Calls the map's ``query_objects`` service (``--node``, default ``/object_map``) through
 ``map_client.ObjectMapClient`` and prints a table; a map still loading is waited for
@@ -37,6 +40,13 @@ def parser():
     p.add_argument('--radius', type=float, help='radius around --near [m]')
     p.add_argument('--nearest', metavar='LABEL', help='objects with LABEL nearest to a --to object')
     p.add_argument('--to', metavar='LABEL', help='reference label for --nearest')
+    p.add_argument('--on', metavar='LABEL',
+                   help='only objects standing on an object with LABEL, or on "surface" / "floor"')
+    p.add_argument('--history', metavar='ID_OR_LABEL',
+                   help='sightings and removals of an object (id) or of every object of a label')
+    p.add_argument('--limit', type=int, default=0, help='sightings per object for --history (default: the node\'s)')
+    p.add_argument('--changes-since', metavar='WHEN',
+                   help='what appeared, moved or was removed since WHEN: 2h, 30min, 90s or an ISO time (UTC)')
     p.add_argument('--k', type=int, default=None,
                    help='how many results (default 1 for --nearest and --near without '
                         '--radius, all otherwise)')
@@ -49,6 +59,17 @@ def parser():
 def request_fields(args):
     """The QueryObjects request fields for parsed arguments; UsageError when inconsistent."""
     k = args.k
+    if args.history is not None or args.changes_since is not None:
+        if args.history is not None and args.changes_since is not None:
+            raise UsageError('--history and --changes-since are two questions: ask one')
+        if args.label or args.near is not None or args.nearest or args.on:
+            raise UsageError('--history / --changes-since take no label, --near, --nearest or --on')
+        if args.limit < 0:
+            raise UsageError('--limit must be >= 0, got %d' % args.limit)
+        if args.history is not None:
+            return dict(kind='history', target=args.history, limit=args.limit)
+        return dict(kind='changes', since=args.changes_since)
+    on = dict(support_label=args.on or '')
     if k is not None and k < 0:
         raise UsageError('--k must be >= 0, got %d' % k)
     if args.to and not args.nearest:
@@ -61,18 +82,18 @@ def request_fields(args):
         if args.near is not None or args.label:
             raise UsageError('--nearest ... --to ... takes no --near point and no label')
         return dict(mode='relative', label=args.nearest, reference_label=args.to,
-                    point=(0.0, 0.0, 0.0), radius=0.0, k=1 if k is None else k)
+                    point=(0.0, 0.0, 0.0), radius=0.0, k=1 if k is None else k, **on)
     if args.near is not None:
         if args.radius is not None:
             return dict(mode='radius', label=args.label, reference_label='', point=tuple(args.near),
-                        radius=args.radius, k=0 if k is None else k)
+                        radius=args.radius, k=0 if k is None else k, **on)
         return dict(mode='nearest', label=args.label, reference_label='', point=tuple(args.near),
-                    radius=0.0, k=1 if k is None else k)
+                    radius=0.0, k=1 if k is None else k, **on)
     if args.label:
         return dict(mode='label', label=args.label, reference_label='', point=(0.0, 0.0, 0.0),
-                    radius=0.0, k=0 if k is None else k)
-    raise UsageError('nothing to ask: give a LABEL, --near X Y Z [--radius R], '
-                     'or --nearest LABEL --to LABEL')
+                    radius=0.0, k=0 if k is None else k, **on)
+    raise UsageError('nothing to ask: give a LABEL, --near X Y Z [--radius R], --nearest LABEL --to LABEL, '
+                     '--history ID_OR_LABEL or --changes-since WHEN')
 
 
 def _stamp(t):
@@ -82,13 +103,16 @@ def _stamp(t):
     return datetime.datetime.fromtimestamp(secs, datetime.timezone.utc).strftime('%Y-%m-%d %H:%M:%S')
 
 
-def format_table(objects, distances=()):
+def format_table(objects, distances=(), places=()):
     """A text table of MapObject messages (one row each), with distances when given."""
     head = ['id', 'label', 'x', 'y', 'z', 'size (m)', 'shape', 'weight', 'belief', 'seen',
             'first seen (UTC)', 'last seen (UTC)']
     with_dist = len(distances) == len(objects) and any(d > 0 for d in distances)
     if with_dist:
         head.append('dist (m)')
+    with_place = len(places) == len(objects)
+    if with_place:
+        head.append('where')
     rows = []
     for i, o in enumerate(objects):
         row = [str(o.id), o.label + (' (removed)' if o.removed else ''),
@@ -97,6 +121,8 @@ def format_table(objects, distances=()):
                '%.3f' % o.belief, str(o.times_seen), _stamp(o.first_seen), _stamp(o.last_seen)]
         if with_dist:
             row.append('%.3f' % distances[i])
+        if with_place:
+            row.append(places[i])
         rows.append(row)
     widths = [max(len(r[c]) for r in [head] + rows) for c in range(len(head))]
     right = {2, 3, 4, 7, 8, 9, 12}
@@ -114,7 +140,7 @@ def run(argv=None):
     except UsageError as e:
         print('pom_query: %s' % e, file=sys.stderr)
         return 2
-    if fields['point'] and not all(math.isfinite(v) for v in fields['point']):
+    if fields.get('point') and not all(math.isfinite(v) for v in fields['point']):
         print('pom_query: --near must be three finite numbers, got %s' % (fields['point'],), file=sys.stderr)
         return 2
 
@@ -127,19 +153,28 @@ def run(argv=None):
         print('pom_query: no ROS master at %s: start the map (roslaunch yolo_store yolo_store.launch) '
               'or set ROS_MASTER_URI' % master, file=sys.stderr)
         return 3
+    kind = fields.pop('kind', 'query')
+    client = ObjectMapClient(args.node, args.timeout)
+    service = {'query': 'query_objects', 'history': 'query_history', 'changes': 'query_changes'}[kind]
     try:
-        reply = ObjectMapClient(args.node, args.timeout).query(**fields)
+        reply = getattr(client, kind)(**fields)
     except MapNotReady as e:
         print('pom_query: %s' % e, file=sys.stderr)
         return 3
     except (rospy.ServiceException, rospy.ROSException) as e:
-        print('pom_query: calling %s/query_objects failed: %s' % (args.node, e), file=sys.stderr)
+        print('pom_query: calling %s/%s failed: %s' % (args.node, service, e), file=sys.stderr)
         return 3
     if not reply.success:
         print('pom_query: %s' % reply.message, file=sys.stderr)
         return 1
-    if reply.objects:
-        print(format_table(reply.objects, reply.distances))
+    if kind == 'history':
+        for text in reply.histories:
+            print(text)
+    elif kind == 'changes':
+        for line in reply.lines:
+            print(line)
+    elif reply.objects:
+        print(format_table(reply.objects, reply.distances, reply.places))
     print(reply.message or '%d object(s)' % len(reply.objects))
     return 0
 

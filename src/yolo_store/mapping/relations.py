@@ -225,15 +225,18 @@ def on_label(obj, objects, support_label, planes=(), params=RelationParams()):
     return below is not None and label_key(attribute(below, 'label', '')) == label_key(support_label)
 
 
-def describe(obj, objects, planes=(), params=RelationParams()):
+def describe(obj, objects, planes=(), params=RelationParams(), with_next_to=True):
     """Where ``obj`` is, in words: "on the diningtable, 0.30 m from the laptop",
-    "on a surface at 0.75 m", "next to nothing the map knows" ..."""
+    "on a surface at 0.75 m", "next to nothing the map knows" ...; without
+    ``with_next_to`` only what it stands on ('' for nothing)."""
     below, plane = support_of(obj, objects, planes, params)
     parts = []
     if below is not None:
         parts.append('on the %s' % attribute(below, 'label', 'object'))
     elif plane is not None:
         parts.append('on %s' % plane.name())
+    if not with_next_to:
+        return ', '.join(parts)
     near = next_to(obj, objects, params, exclude=[below] if below is not None else ())
     if near:
         other, gap = near[0]

@@ -7,7 +7,8 @@ the cloud's stamp), runs the map's update loop (polling the database at
 ``poll_rate``, woken at once by ``/yolo_store/pom_array`` and by service commands),
 publishes the markers latched on ``/yolo_store/markers`` (re-published at
 ``publish_rate``) and one StageTiming per update, and serves ``~get_objects``,
-``~query_objects``, ``~delete_object`` and ``~clear_map``.
+``~query_objects``, ``~query_history``, ``~query_changes``, ``~delete_object`` and
+``~clear_map`` (the questions about relations and the past: ``mapping.memory``).
 
 The services answer only once the stored map is loaded (or the history fused up to
 where it ended at start-up); before that they fail with "map not loaded yet (...)".
@@ -19,6 +20,7 @@ import time
 import rospy
 import tf2_ros
 from geometry_msgs.msg import Point, Vector3
+import numpy as np
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
@@ -34,9 +36,12 @@ from yolo_store.mapping.existence import EvidenceError, FrameBuffer, ExistenceTr
 from yolo_store.node_params import ObjectMapParams
 from yolo_store.nodes.params import load_params
 from yolo_store.nodes.timing_recorder import stage_timing
+from yolo_store.mapping.memory import MapMemory, NotReady
 from yolo_store.mapping.query import QueryError
+from yolo_store.mapping.relations import RelationError
 from yolo_store.srv import (ClearMap, ClearMapResponse, DeleteObject, DeleteObjectResponse, GetObjects,
-                            GetObjectsResponse, QueryObjects, QueryObjectsResponse)
+                            GetObjectsResponse, QueryChanges, QueryChangesResponse, QueryHistory,
+                            QueryHistoryResponse, QueryObjects, QueryObjectsResponse)
 from yolo_store.storage.history import ArrayHistory
 from yolo_store.conversions.transforms import transform_to_matrix
 
@@ -108,6 +113,10 @@ class ObjectMapNode:
             include_unconfirmed=p.include_unconfirmed,
             known_labels=self._known_labels(p.names),
             trash_name=objects_collection + TRASH_SUFFIX, log=_RosLog())
+        self.memory = MapMemory(self.map, p.relations(), plane_period_s=p.plane_period_s,
+                                history_limit=p.history_limit, history_max_arrays=p.history_max_arrays,
+                                clock=lambda: rospy.get_rostime().to_sec())
+        self.planes_enabled = p.planes_enabled
         self.markers = MarkerBuilder(self.map_frame, config.shape_scale,
                                      alpha=p.marker_alpha, text_height=p.text_height)
         self._wake = threading.Event()
@@ -125,6 +134,8 @@ class ObjectMapNode:
         self.timing_pub = rospy.Publisher('/yolo_store/timing', StageTiming, queue_size=50)
         rospy.Service('~get_objects', GetObjects, self.handle_get_objects)
         rospy.Service('~query_objects', QueryObjects, self.handle_query)
+        rospy.Service('~query_history', QueryHistory, self.handle_history)
+        rospy.Service('~query_changes', QueryChanges, self.handle_changes)
         rospy.Service('~delete_object', DeleteObject, self.handle_delete)
         rospy.Service('~clear_map', ClearMap, self.handle_clear)
         if self.evidence_enabled:
@@ -157,6 +168,15 @@ class ObjectMapNode:
                                    % (msg.header.stamp.to_sec(), frame_id, e))
             return
         self.map.add_frame(frame)
+        if self.planes_enabled and self.memory.wants_cloud(msg.header.stamp.to_sec()):
+            m = transform_to_matrix(tf)
+            d = max(1, self.frame_downsample)
+            try:
+                self.memory.add_cloud(np.asarray(xyz[::d, ::d], dtype=np.float64) @ m[:3, :3].T + m[:3, 3],
+                                      msg.header.stamp.to_sec())
+            except RelationError as e:
+                rospy.logwarn_throttle(10, 'object_map: cloud at %.3f gives no planes: %s'
+                                       % (msg.header.stamp.to_sec(), e))
 
     def publish_markers(self, _event=None):
         self.marker_pub.publish(self.map.build_markers(self.markers))
@@ -183,12 +203,52 @@ class ObjectMapNode:
         if not self.map.ready:
             return QueryObjectsResponse(success=False, message=self.map.not_ready_message())
         try:
-            r, found = self.map.query(req.mode, req.label, req.point, req.radius, req.k, req.reference_label)
+            r, found, places = self.memory.query(req.mode, req.label, req.point, req.radius, req.k,
+                                                 req.reference_label, req.support_label)
         except QueryError as e:
             rospy.logwarn('object_map: query refused: %s', e)
             return QueryObjectsResponse(success=False, message=str(e))
         return QueryObjectsResponse(success=True, message=r.message, objects=[to_map_object(*o) for o in found],
-                                    distances=r.distances)
+                                    distances=r.distances, places=places)
+
+    def handle_history(self, req):
+        try:
+            histories, message = self.memory.history(req.target, req.limit)
+        except (NotReady, QueryError) as e:
+            return QueryHistoryResponse(success=False, message=str(e))
+        except DB_ERRORS as e:
+            return QueryHistoryResponse(success=False, message='database not reachable (%s)' % short_error(e))
+        reply = QueryHistoryResponse(success=True, message=message)
+        for i, h in enumerate(histories):
+            reply.objects.append(MapObject(id=h.object_id, label=h.label, position=Point(*h.position),
+                                           times_seen=h.times_seen, first_seen=rospy.Time.from_sec(h.first_seen_s),
+                                           last_seen=rospy.Time.from_sec(h.last_seen_s), removed=not h.in_map))
+            reply.histories.append('\n'.join(h.lines()))
+            for s in h.sightings:
+                reply.sighting_positions.append(Point(*s.position))
+                reply.sighting_stamps.append(rospy.Time.from_sec(s.stamp_s))
+                reply.sighting_confidences.append(s.confidence)
+                reply.sighting_object.append(i)
+        return reply
+
+    def handle_changes(self, req):
+        try:
+            changes, message = self.memory.changes(req.since)
+        except (NotReady, QueryError) as e:
+            return QueryChangesResponse(success=False, message=str(e))
+        except DB_ERRORS as e:
+            return QueryChangesResponse(success=False, message='database not reachable (%s)' % short_error(e))
+        reply = QueryChangesResponse(success=True, message=message)
+        for c in changes:
+            reply.kinds.append(c.kind)
+            reply.labels.append(c.label)
+            reply.ids.append(c.object_id)
+            reply.stamps.append(rospy.Time.from_sec(c.time_s))
+            reply.positions.append(Point(*c.position))
+            reply.from_ids.append(c.from_id or 0)
+            reply.from_positions.append(Point(*(c.from_position or (0.0, 0.0, 0.0))))
+            reply.lines.append(c.words())
+        return reply
 
     def _run(self, kind, object_id=None):
         """A delete or clear run by the update thread: (success, removed, message)."""

@@ -20,7 +20,7 @@ Deleted objects (a user's delete or clear) move to ``<collection>_Trash`` (mongo
 name for its trash collections; the previous version's ``<collection>_trash`` is moved
 there on first use) with the time they were deleted; objects that
 left the map on evidence (``kind: removed`` in the collection) are also recorded there
-(reason ``seen_empty``). Each trash entry has ``through_message_id``, the last message
+(reason ``seen_empty``); ``deleted_at`` is the store's ``clock``. Each trash entry has ``through_message_id``, the last message
 the map had fused when the object left, so a map rebuilt from the history lets the same
 objects leave at the same point (``load_forgotten``).
 """
@@ -196,7 +196,7 @@ class ObjectStore:
         docs = list(self.collection.find({'kind': 'object', '_id': {'$in': object_ids}}))
         if not docs:
             return 0
-        now = time.time()
+        now = self.clock()   # the map's clock (ROS time in the node), as the stamps the removals are compared with
         self.trash.bulk_write([self._trash_entry(d, now, reason, through_message_id) for d in docs], ordered=True)
         self.collection.delete_many({'_id': {'$in': [d['_id'] for d in docs]}})
         return len(docs)
@@ -207,7 +207,7 @@ class ObjectStore:
         fields = self.as_message_document(dict(doc, removed_at=removed_at, belief=belief), 'removed', removed=True)
         if record:
             self.adopt_old_trash()
-            self.trash.bulk_write([self._trash_entry(fields, time.time(), 'seen_empty', through_message_id)])
+            self.trash.bulk_write([self._trash_entry(fields, self.clock(), 'seen_empty', through_message_id)])
         self.collection.replace_one({'_id': doc['object_id']}, fields, upsert=True)
 
     @staticmethod
