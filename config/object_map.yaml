@@ -55,7 +55,8 @@ planes_enabled: true               # horizontal planes from the clouds: supports
 plane_period_s: 2.0                # s of cloud stamps between two clouds searched for planes
 plane_min_area: 0.05               # m^2; smaller horizontal patches are no support
 history_limit: 20                  # sightings per object answered when a request asks for 0
-history_max_arrays: 2000           # stored arrays read at most per object for its sightings
+history_max_arrays: 2000           # stored arrays read at most per object for sightings older than the log
+history_log_boxes: 500000          # fused boxes kept in memory for the histories (27 MB)
 evidence:
   margin: 0.1                      # m beyond the object's far side that counts as free space
   size_factor: 1.0                 # times the object's half extent along the viewing ray

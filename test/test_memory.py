@@ -188,3 +188,27 @@ def test_last_seen_of_an_object_no_longer_in_the_map():
                            '10:41:40, removed at 2026-12-21 10:54:50 (its place was seen empty)')
     assert h.lines()[1:] == ['  2026-12-21 10:41:40  seen at (1.00, 0.00, 0.80) as cup, confidence 0.90 (message 7)',
                              '  2026-12-21 10:54:50  removed: its place was seen empty, belief 0.07']
+
+
+# ---- the sighting log ------------------------------------------------------------------
+
+def boxes(*specs):
+    from yolo_store.mapping.fusion import Box
+    return [Box(tuple(c), (0.08, 0.08, 0.1), label, conf, int(t * 1e9)) for label, c, conf, t in specs]
+
+
+def test_the_log_finds_an_objects_boxes_newest_first_and_wraps_around():
+    from yolo_store.mapping.sighting_log import SightingLog
+    log = SightingLog(capacity=5)
+    for i in range(1, 4):   # a cup at (1, 0, 0.8) and a cup 1 m away, 3 messages
+        log.add(i, boxes(('cup', (1.0 + 0.01 * i, 0, 0.8), 0.9, 100 + i), ('cup', (2.0, 0, 0.8), 0.8, 100 + i)))
+    found, total = log.find('cup', (1.02, 0, 0.8), (0.08, 0.08, 0.1), 1, 3, limit=2)
+    # 6 boxes in 5 rows: the cup of message 1 was written over.
+    assert total == 2 and [s.message_id for s in found] == [3, 2]
+    assert found[0].position == pytest.approx((1.03, 0, 0.8)) and found[0].stamp_s == 103
+    assert log.oldest_message_id == 2
+    assert [s.message_id for s in log.find('cup', (1.02, 0, 0.8), (0.08, 0.08, 0.1), 1, 3, limit=1)[0]] == [3]
+    assert log.find('bottle', (1, 0, 0.8), (1, 1, 1), 1, 3, 10) == ([], 0)
+    log.add(2, boxes(('cup', (1.0, 0, 0.8), 0.9, 200)))   # ids start again: a new history
+    assert len(log) == 1 and log.newest_message_id == 2
+

@@ -150,6 +150,7 @@ class ObjectMapParams:
     plane_min_area: float = 0.05
     history_limit: int = 20
     history_max_arrays: int = 2000
+    history_log_boxes: int = 500000
     evidence: EvidenceParams = field(default_factory=EvidenceParams)
     existence: ExistenceParams = field(default_factory=ExistenceParams)
 
@@ -160,7 +161,7 @@ class ObjectMapParams:
         if self.max_arrays_per_update < 1:
             raise ValueError('max_arrays_per_update must be >= 1, got %r' % (self.max_arrays_per_update,))
         self.relations()   # fails fast on a bad relation parameter
-        for name in ('history_limit', 'history_max_arrays'):
+        for name in ('history_limit', 'history_max_arrays', 'history_log_boxes'):
             if getattr(self, name) < 1:
                 raise ValueError('%s must be >= 1, got %r' % (name, getattr(self, name)))
         if not self.plane_period_s >= 0:

@@ -2,6 +2,8 @@
 surfaces seen in the clouds, each object's sightings and removals, and what changed
 since a time; over a ``object_map.ObjectMap`` (read under its lock, never changed).
 
+It keeps the boxes the map fuses (``sighting_log``, fed by ``ObjectMap.on_fused``), so
+an object's history reads no stored array unless it is older than the log.
 The object_map node hands it every ``plane_period_s``-th cloud in the map frame
 (``add_cloud``); the planes found (``relations.horizontal_planes``) are merged with
 those of earlier clouds, so the support of an object the detector has no class for
@@ -14,7 +16,9 @@ import time
 from yolo_store.detection.labels import suggestions, user_label
 from yolo_store.mapping import history_query as hq
 from yolo_store.mapping import relations
+from yolo_store.mapping.fusion import boxes_from_array
 from yolo_store.mapping.object_map import NOT_LOADED
+from yolo_store.mapping.sighting_log import SightingLog
 from yolo_store.mapping.query import QueryError, attribute, label_key, run_query
 from yolo_store.storage import recall
 
@@ -24,7 +28,7 @@ SURFACE_WORDS = ('surface', 'plane', 'floor')
 
 class MapMemory:
     def __init__(self, object_map, params=relations.RelationParams(), plane_period_s=2.0,
-                 history_limit=20, history_max_arrays=2000, clock=time.time):
+                 history_limit=20, history_max_arrays=2000, clock=time.time, log_capacity=500000):
         self.map = object_map
         self.params = params.check()
         self.plane_period_s = float(plane_period_s)
@@ -34,6 +38,30 @@ class MapMemory:
         self._planes = []
         self._planes_lock = threading.Lock()
         self._last_cloud = None
+        self.log = SightingLog(log_capacity)
+        object_map.on_fused = self.log_arrays
+
+    def log_arrays(self, arrays):
+        """Keep the boxes of fused arrays that the fusion took (``sighting_log``)."""
+        cfg = self.map.config
+        for a in arrays:
+            boxes, _ = boxes_from_array(a)
+            self.log.add(int(a.message_id), [b for b in boxes if b.label not in cfg.exclude_classes
+                                             and b.confidence >= cfg.confidence_threshold])
+
+    def sightings(self, label, position, size, first_message_id, last_message_id, limit):
+        """(sightings newest first, complete): from the log, and for the part of the span
+        older than the log from the stored arrays (``recall.recent_sightings``)."""
+        found, total = self.log.find(label, position, size, first_message_id, last_message_id, limit)
+        oldest = self.log.oldest_message_id
+        if oldest is not None and oldest <= first_message_id:
+            return found, total <= limit
+        if len(found) >= limit:
+            return found, False
+        last = last_message_id if oldest is None else min(last_message_id, oldest - 1)
+        more, complete = recall.recent_sightings(self.map.history, label, position, size, first_message_id, last,
+                                                 limit - len(found), self.history_max_arrays)
+        return found + more, complete
 
     # ---- surfaces --------------------------------------------------------------------
     def wants_cloud(self, stamp_s):
@@ -132,8 +160,7 @@ class MapMemory:
             what = label
         out = []
         for o in sorted(present, key=lambda o: o.id):
-            s, complete = recall.recent_sightings(self.map.history, o.label, o.position, o.size, o.first_message_id,
-                                                  o.last_message_id, limit, self.history_max_arrays)
+            s, complete = self.sightings(o.label, o.position, o.size, o.first_message_id, o.last_message_id, limit)
             removals = hq.removals_from_trash([d for d in gone_docs if int(d.get('object_id', -1)) == o.id])
             out.append(hq.object_history(o, s, removals, True, complete, self.place(o, objs, planes)))
         present_ids = {o.id for o in present}
@@ -145,9 +172,8 @@ class MapMemory:
             last = max(docs, key=lambda d: float(d.get('deleted_at', 0)))
             try:
                 p, z = hq.vec3(last['position'], 'position'), hq.vec3(last['size'], 'size')
-                s, complete = recall.recent_sightings(
-                    self.map.history, last['label'], p, z, int(last['first_message_id']),
-                    int(last['last_message_id']), limit, self.history_max_arrays)
+                s, complete = self.sightings(last['label'], p, z, int(last['first_message_id']),
+                                             int(last['last_message_id']), limit)
             except (KeyError, TypeError, ValueError, QueryError):
                 s, complete = [], False
             ghost = dict(last, id=object_id)

@@ -118,6 +118,7 @@ class ObjectMap:
         self._status = 'not started'    # why not ready, for not_ready_message()
         self._load_progress = None      # (objects read, objects in the stored map)
         self._throttled = {}
+        self.on_fused = None            # called with every list of fused arrays (the map's memory)
 
     # ---- readiness -------------------------------------------------------------------
     @property
@@ -313,6 +314,8 @@ class ObjectMap:
                 if one.arrays:
                     markers_changed |= self._evidence(array, one)
             self._replay_forgotten(self.fused.last_message_id + 1, result)
+        if self.on_fused is not None:
+            self.on_fused(arrays)
         t_fused = time.perf_counter()
         for message_id, problem in result.problems[:20]:
             self.log.warning('message_id %d: %s (box left out)' % (message_id, problem))

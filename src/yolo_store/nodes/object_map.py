@@ -115,7 +115,7 @@ class ObjectMapNode:
             trash_name=objects_collection + TRASH_SUFFIX, log=_RosLog())
         self.memory = MapMemory(self.map, p.relations(), plane_period_s=p.plane_period_s,
                                 history_limit=p.history_limit, history_max_arrays=p.history_max_arrays,
-                                clock=lambda: rospy.get_rostime().to_sec())
+                                clock=lambda: rospy.get_rostime().to_sec(), log_capacity=p.history_log_boxes)
         self.planes_enabled = p.planes_enabled
         self.markers = MarkerBuilder(self.map_frame, config.shape_scale,
                                      alpha=p.marker_alpha, text_height=p.text_height)
