@@ -125,7 +125,7 @@ def format_table(objects, distances=(), places=()):
             row.append(places[i])
         rows.append(row)
     widths = [max(len(r[c]) for r in [head] + rows) for c in range(len(head))]
-    right = {2, 3, 4, 7, 8, 9, 12}
+    right = {c for c, name in enumerate(head) if name in ('x', 'y', 'z', 'weight', 'belief', 'seen', 'dist (m)')}
     def line(r):  # noqa: E306
         return '  '.join(v.rjust(w) if c in right else v.ljust(w)
                          for c, (v, w) in enumerate(zip(r, widths))).rstrip()
