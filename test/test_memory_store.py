@@ -38,3 +38,43 @@ def test_history_from_the_log_and_from_the_stored_arrays_of_a_restored_map(mongo
             again.history('99')
     finally:
         stores.close()
+
+
+def scene_array(seq, boxes):
+    import genpy
+    from yolo_store.msg import pom_Array, pom_msg
+    a = pom_Array()
+    a.header.stamp = genpy.Time(1700000000 + seq, 0)
+    a.header.frame_id = 'map'
+    for label, (x, y, z), (lx, ly, lz) in boxes:
+        m = pom_msg()
+        m.header = a.header
+        m.label.name, m.label.confidence = label, 0.9
+        m.x, m.y, m.z, m.lx, m.ly, m.lz = x, y, z, lx, ly, lz
+        a.msgs.append(m)
+    return a
+
+
+def test_the_cup_on_the_table_nearest_to_a_point_and_where_each_is(mongo_server):
+    table = ('diningtable', (1.5, 0.0, 0.375), (1.2, 0.8, 0.75))
+    on_table = ('cup', (1.2, 0.2, 0.80), (0.08, 0.08, 0.1))
+    on_floor = ('cup', (0.5, 0.0, 0.05), (0.08, 0.08, 0.1))     # nearer to the point, on the floor
+    laptop = ('laptop', (1.5, 0.2, 0.76), (0.3, 0.2, 0.02))
+    stores = Stores(mongo_server.uri)
+    try:
+        for seq in range(2):
+            stores.history.insert(scene_array(seq, [table, on_table, on_floor, laptop]))
+        the_map = stores.object_map()
+        memory = MapMemory(the_map)
+        assert the_map.restore(threading.Event())
+        the_map.update_once()
+        r, found, places = memory.query('nearest', 'mug', (0.4, 0.0, 0.0), 0, 1, '', support_label='table')
+        assert [o.position for o, _, _ in found] == [on_table[1]]
+        assert places == ['on the diningtable, 0.11 m from the laptop']   # 1.35 - 1.24 in x
+        assert r.message == '1 nearest object(s) labelled mug to (0.4, 0, 0) on a table'
+        r, found, places = memory.query('label', 'cup', (0, 0, 0), 0, 0, '')
+        assert len(found) == 2 and places[1] == '0.36 m from the diningtable'   # on nothing; 0.90 - 0.54 in x
+        with pytest.raises(QueryError, match="unknown support label 'tabel'; did you mean: diningtable"):
+            memory.query('label', 'cup', (0, 0, 0), 0, 0, '', support_label='tabel')
+    finally:
+        stores.close()

@@ -10,6 +10,7 @@ those of earlier clouds, so the support of an object the detector has no class f
 (a desk, a shelf, a counter) is known.  The cost is bounded: one cloud per period,
 downsampled as for the evidence, at most ``MAX_PLANES`` planes.
 """
+import re
 import threading
 import time
 
@@ -99,16 +100,21 @@ class MapMemory:
         (QueryResult, [(obj, shape, belief)], [place])."""
         m = self.map
         objs, planes = self._map_objects(), self.planes()
-        candidates = objs
-        if str(support_label).strip():
-            candidates = self._on(objs, planes, support_label)
+        known = self._known(objs)
+        support = str(support_label).strip()
         with m.lock:
-            r = run_query(candidates, mode, label, point, radius, k, reference_label,
-                          known_labels=self._known(objs))
+            r = run_query(objs, mode, label, point, radius, k, reference_label, known_labels=known)
+            if support:
+                # Filtered after ranking over the whole map (references too), then cut to k.
+                on = {id(o) for o in self._on(objs, planes, support)}
+                if k:
+                    every = max(len(objs), 1) if str(mode).strip().lower() in ('nearest', 'relative') else 0
+                    r = run_query(objs, mode, label, point, radius, every, reference_label, known_labels=known)
+                keep = [i for i, o in enumerate(r.objects) if id(o) in on][:int(k) or None]
+                r.objects, r.distances = [r.objects[i] for i in keep], [r.distances[i] for i in keep]
+                r.message = re.sub(r'^\d+', str(len(keep)), r.message) + ' on %s' % (
+                    support if label_key(support) in SURFACE_WORDS else 'a ' + support)
             found = [(o, m.fused.shape_of(o), m.tracker.probability(o)) for o in r.objects]
-        if str(support_label).strip():
-            r.message += ' on %s' % (support_label if label_key(support_label) in SURFACE_WORDS
-                                     else 'a ' + support_label)
         return r, found, [self.place(o, objs, planes) for o in r.objects]
 
     def _on(self, objs, planes, support_label):
