@@ -50,10 +50,10 @@ class MapMemory:
             self.log.add(int(a.message_id), [b for b in boxes if b.label not in cfg.exclude_classes
                                              and b.confidence >= cfg.confidence_threshold])
 
-    def sightings(self, label, position, size, first_message_id, last_message_id, limit):
+    def sightings(self, label, position, size, first_message_id, last_message_id, limit, rows=None):
         """(sightings newest first, complete): from the log, and for the part of the span
         older than the log from the stored arrays (``recall.recent_sightings``)."""
-        found, total = self.log.find(label, position, size, first_message_id, last_message_id, limit)
+        found, total = self.log.find(label, position, size, first_message_id, last_message_id, limit, rows)
         oldest = self.log.oldest_message_id
         if oldest is not None and oldest <= first_message_id:
             return found, total <= limit
@@ -165,8 +165,12 @@ class MapMemory:
             gone_docs = [d for d in recall.trash_of(trash, label=label)]
             what = label
         out = []
+        rows = {}
         for o in sorted(present, key=lambda o: o.id):
-            s, complete = self.sightings(o.label, o.position, o.size, o.first_message_id, o.last_message_id, limit)
+            if o.label not in rows:
+                rows[o.label] = self.log.rows_of(o.label)
+            s, complete = self.sightings(o.label, o.position, o.size, o.first_message_id, o.last_message_id, limit,
+                                         rows[o.label])
             removals = hq.removals_from_trash([d for d in gone_docs if int(d.get('object_id', -1)) == o.id])
             out.append(hq.object_history(o, s, removals, True, complete, self.place(o, objs, planes)))
         present_ids = {o.id for o in present}

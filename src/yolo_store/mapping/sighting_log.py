@@ -87,22 +87,36 @@ class SightingLog:
             self._conf[rows] = [b.confidence for b in boxes]
             self._n += k
 
-    def find(self, label, position, size, first_message_id, last_message_id, limit):
-        """(sightings newest first, at most ``limit``; how many there are in the log) of an
-        object of ``label`` at ``position`` with ``size`` fused from messages
-        ``first_message_id``..``last_message_id``."""
+    def rows_of(self, label):
+        """Rows of this label (to pass to ``find`` for many objects of one label)."""
         with self._lock:
             code = self._codes.get(label_key(label))
             n = len(self)
             if code is None or n == 0:
+                return np.zeros(0, dtype=np.int64)
+            return np.flatnonzero(self._lab[:n] == code)
+
+    def find(self, label, position, size, first_message_id, last_message_id, limit, rows=None):
+        """(sightings newest first, at most ``limit``; how many there are in the log) of an
+        object of ``label`` at ``position`` with ``size`` fused from messages
+        ``first_message_id``..``last_message_id``; ``rows``: ``rows_of(label)``."""
+        if rows is None:
+            rows = self.rows_of(label)
+        with self._lock:
+            n = len(self)
+            code = self._codes.get(label_key(label))
+            rows = rows[rows < n]
+            if len(rows) == 0 or code is None:
                 return [], 0
-            mid = self._mid[:n]
-            hit = (self._lab[:n] == code) & (mid >= int(first_message_id)) & (mid <= int(last_message_id))
-            rows = np.flatnonzero(hit)
+            mid = self._mid[rows]
+            # (rows of an earlier rows_of may have been written over since)
+            keep = (mid >= int(first_message_id)) & (mid <= int(last_message_id)) & (self._lab[rows] == code)
+            rows, mid = rows[keep], mid[keep]
             if len(rows):
                 d = np.abs(self._xyz[rows] - np.asarray(position, dtype=np.float64))
-                rows = rows[(d <= np.asarray(size, dtype=np.float64)).all(axis=1)]
-            order = np.argsort(-mid[rows], kind='stable')      # newest first
+                inside = (d <= np.asarray(size, dtype=np.float64)).all(axis=1)
+                rows, mid = rows[inside], mid[inside]
+            order = np.argsort(-mid, kind='stable')      # newest first
             total = len(rows)
             rows = rows[order[:int(limit)]]
             return [Sighting(int(self._mid[r]), float(self._t[r]), tuple(self._xyz[r].tolist()),
