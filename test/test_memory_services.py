@@ -16,6 +16,7 @@ from conftest import _node_executable
 from helpers import wait_for
 from rendered_scene import BOTTLE, CUP, box_on_table
 from test_object_map_evidence import fused_all, labels, objects, start_pipeline
+from visualization_msgs.msg import Marker, MarkerArray
 from yolo_store.storage.local_server import free_port
 from yolo_store.srv import QueryChanges, QueryHistory, QueryObjects, QueryObjectsRequest
 
@@ -78,6 +79,8 @@ def test_a_cup_on_a_table_plane_moved_by_hand_its_history_and_the_changes(start_
         assert r.from_positions[0].x == pytest.approx(old_cup.position.x)
         assert r.positions[0].y == pytest.approx(cup_b[0][1], abs=0.05)
 
+        trails = []
+        sub = rospy.Subscriber(node + '/memory_markers', MarkerArray, trails.append)
         h = rospy.ServiceProxy(node + '/query_history', QueryHistory)(target='mug', limit=0)
         assert h.success and h.message == 'cup: 1 in the map, 1 gone', h.message
         assert [(o.id, o.removed) for o in h.objects] == [(new_cup.id, False), (old_cup.id, True)]
@@ -91,6 +94,12 @@ def test_a_cup_on_a_table_plane_moved_by_hand_its_history_and_the_changes(start_
         stamps = sorted(s.to_sec() for s, i in zip(h.sighting_stamps, h.sighting_object) if i == 1)
         assert stamps == pytest.approx([1700000000.5 + 0.5 * k for k in range(5)])
         assert gone[-1].split('  ')[-1].startswith('removed: its place was seen empty, belief ')
+        # RViz: a trail of each cup's sightings (a line and its dots), the gone one orange.
+        wait_for(lambda: trails and len(trails[-1].markers) == 5, 10, what='the trail markers')
+        line, dots = trails[-1].markers[3:5]
+        assert line.type == Marker.LINE_STRIP and len(dots.points) == 5 and (line.color.r, line.color.g) == (1.0, 0.5)
+        assert dots.points[0].x == pytest.approx(CUP[0][0], abs=0.03)
+        sub.unregister()
 
         # The command line, through the same services.
         out = pom_query('--changes-since', iso(moved_at), '--node', node)

@@ -8,7 +8,8 @@ the cloud's stamp), runs the map's update loop (polling the database at
 publishes the markers latched on ``/yolo_store/markers`` (re-published at
 ``publish_rate``) and one StageTiming per update, and serves ``~get_objects``,
 ``~query_objects``, ``~query_history``, ``~query_changes``, ``~delete_object`` and
-``~clear_map`` (the questions about relations and the past: ``mapping.memory``).
+``~clear_map`` (the questions about relations and the past: ``mapping.memory``; the
+last answer about the past is drawn on ``~memory_markers``).
 
 The services answer only once the stored map is loaded (or the history fused up to
 where it ended at start-up); before that they fail with "map not loaded yet (...)".
@@ -37,6 +38,7 @@ from yolo_store.node_params import ObjectMapParams
 from yolo_store.nodes.params import load_params
 from yolo_store.nodes.timing_recorder import stage_timing
 from yolo_store.mapping.memory import MapMemory, NotReady
+from yolo_store.mapping.memory_markers import change_markers, trail_markers
 from yolo_store.mapping.query import QueryError
 from yolo_store.mapping.relations import RelationError
 from yolo_store.srv import (ClearMap, ClearMapResponse, DeleteObject, DeleteObjectResponse, GetObjects,
@@ -131,6 +133,8 @@ class ObjectMapNode:
         self.frame_downsample = p.frame_downsample
 
         self.marker_pub = rospy.Publisher('/yolo_store/markers', MarkerArray, queue_size=1, latch=True)
+        # The last history or changes answer in RViz (a trail of sightings, changed objects).
+        self.memory_marker_pub = rospy.Publisher('~memory_markers', MarkerArray, queue_size=2, latch=True)
         self.timing_pub = rospy.Publisher('/yolo_store/timing', StageTiming, queue_size=50)
         rospy.Service('~get_objects', GetObjects, self.handle_get_objects)
         rospy.Service('~query_objects', QueryObjects, self.handle_query)
@@ -218,6 +222,7 @@ class ObjectMapNode:
             return QueryHistoryResponse(success=False, message=str(e))
         except DB_ERRORS as e:
             return QueryHistoryResponse(success=False, message='database not reachable (%s)' % short_error(e))
+        self.memory_marker_pub.publish(trail_markers(histories, self.map_frame))
         reply = QueryHistoryResponse(success=True, message=message)
         for i, h in enumerate(histories):
             reply.objects.append(MapObject(id=h.object_id, label=h.label, position=Point(*h.position),
@@ -238,6 +243,7 @@ class ObjectMapNode:
             return QueryChangesResponse(success=False, message=str(e))
         except DB_ERRORS as e:
             return QueryChangesResponse(success=False, message='database not reachable (%s)' % short_error(e))
+        self.memory_marker_pub.publish(change_markers(changes, self.map_frame))
         reply = QueryChangesResponse(success=True, message=message)
         for c in changes:
             reply.kinds.append(c.kind)
