@@ -91,7 +91,7 @@ class MapMemory:
         return sorted({str(attribute(o, 'label', '')) for o in objs}) + list(self.map.known_labels)
 
     def place(self, obj, objs=None, planes=None, with_next_to=True):
-        objs = self._map_objects() if objs is None else objs
+        objs = relations.Boxes(self._map_objects()) if objs is None else objs
         return relations.describe(obj, objs, self.planes() if planes is None else planes, self.params, with_next_to)
 
     def query(self, mode, label, point, radius, k, reference_label, support_label=''):
@@ -115,13 +115,15 @@ class MapMemory:
                 r.message = re.sub(r'^\d+', str(len(keep)), r.message) + ' on %s' % (
                     support if label_key(support) in SURFACE_WORDS else 'a ' + support)
             found = [(o, m.fused.shape_of(o), m.tracker.probability(o)) for o in r.objects]
-        return r, found, [self.place(o, objs, planes) for o in r.objects]
+        boxes = relations.Boxes(objs)
+        return r, found, [self.place(o, boxes, planes) for o in r.objects]
 
     def _on(self, objs, planes, support_label):
         key = label_key(support_label)
+        boxes = relations.Boxes(objs)
         if key in SURFACE_WORDS:
             def standing(o):
-                below, plane = relations.support_of(o, objs, planes, self.params)
+                below, plane = relations.support_of(o, boxes, planes, self.params)
                 return plane is not None and (key != 'floor' or abs(plane.z) <= relations.FLOOR_HEIGHT)
             return [o for o in objs if standing(o)]
         found = user_label(support_label, self._known(objs))
@@ -129,7 +131,7 @@ class MapMemory:
             close = suggestions(support_label, self._known(objs))
             raise QueryError('unknown support label %r%s (or "surface", "floor")'
                              % (support_label, '; did you mean: %s' % ', '.join(close) if close else ''))
-        return [o for o in objs if relations.on_label(o, objs, found, planes, self.params)]
+        return [o for o in objs if relations.on_label(o, boxes, found, planes, self.params)]
 
     # ---- the past ----------------------------------------------------------------------
     def _check_ready(self):
@@ -146,6 +148,7 @@ class MapMemory:
         if not text:
             raise QueryError('history of what? give an object id or a label')
         objs, planes = self._map_objects(), self.planes()
+        boxes = relations.Boxes(objs)
         trash = self.map.object_store.trash
         if text.lstrip('-').isdigit():
             wanted = int(text)
@@ -172,7 +175,7 @@ class MapMemory:
             s, complete = self.sightings(o.label, o.position, o.size, o.first_message_id, o.last_message_id, limit,
                                          rows[o.label])
             removals = hq.removals_from_trash([d for d in gone_docs if int(d.get('object_id', -1)) == o.id])
-            out.append(hq.object_history(o, s, removals, True, complete, self.place(o, objs, planes)))
+            out.append(hq.object_history(o, s, removals, True, complete, self.place(o, boxes, planes)))
         present_ids = {o.id for o in present}
         by_id = {}
         for d in gone_docs:
@@ -189,7 +192,7 @@ class MapMemory:
             ghost = dict(last, id=object_id)
             out.append(hq.object_history(ghost, s, hq.removals_from_trash(docs), False, complete,
                                          # what it stood on; its neighbours now may be its successor
-                                         self.place(ghost, objs, planes, with_next_to=False)))
+                                         self.place(ghost, boxes, planes, with_next_to=False)))
         in_map = sum(h.in_map for h in out)
         return out, '%s: %d in the map, %d gone' % (what, in_map, len(out) - in_map)
 

@@ -167,6 +167,28 @@ def _boxes(objects):
     return c - s / 2, c + s / 2
 
 
+class Boxes:
+    """Objects with their box corners as arrays, made once for many questions about them
+    (``support_of``, ``next_to``, ``describe`` take it wherever they take a list)."""
+
+    def __init__(self, objects):
+        self.objects = list(objects)
+        self.lo, self.hi = _boxes(self.objects)
+        self.ids = np.array([-1 if object_id(o) is None else object_id(o) for o in self.objects], dtype=np.int64)
+
+    def others(self, obj):
+        """Mask of the objects that are not ``obj`` (by identity or id)."""
+        mask = np.array([o is not obj for o in self.objects], dtype=bool)
+        me = object_id(obj)
+        if me is not None:
+            mask &= self.ids != me
+        return mask
+
+
+def _as_boxes(objects):
+    return objects if isinstance(objects, Boxes) else Boxes(objects)
+
+
 def box_gaps(obj, objects):
     """Distance (m) between the box of ``obj`` and each box of ``objects`` (0: touching)."""
     lo, hi = _boxes([obj])
@@ -184,10 +206,11 @@ def support_of(obj, objects, planes=(), params=RelationParams()):
     lo, hi = _boxes([obj])
     lo, hi = lo[0], hi[0]
     bottom, centre_z = lo[2], (lo[2] + hi[2]) / 2
-    me = object_id(obj)
-    others = [o for o in objects if o is not obj and (me is None or object_id(o) != me)]
-    if others:
-        los, his = _boxes(others)
+    boxes = _as_boxes(objects)
+    mask = boxes.others(obj)
+    if mask.any():
+        others = [o for o, m in zip(boxes.objects, mask) if m]
+        los, his = boxes.lo[mask], boxes.hi[mask]
         tops = his[:, 2]
         ov = np.maximum(0.0, np.minimum(his[:, :2], hi[:2]) - np.maximum(los[:, :2], lo[:2])).prod(axis=1)
         area = max(float(np.prod(hi[:2] - lo[:2])), 1e-9)
@@ -210,11 +233,15 @@ def support_of(obj, objects, planes=(), params=RelationParams()):
 def next_to(obj, objects, params=RelationParams(), exclude=()):
     """(object, gap m) of the objects within ``next_to_distance`` of ``obj``, nearest
     first (itself and ``exclude`` left out)."""
-    skip = {object_id(o) for o in exclude} | {object_id(obj)}
-    others = [o for o in objects if o is not obj and object_id(o) not in skip]
-    if not others:
+    boxes = _as_boxes(objects)
+    mask = boxes.others(obj)
+    for o in exclude:
+        mask &= boxes.others(o)
+    if not mask.any():
         return []
-    gaps = box_gaps(obj, others)
+    others = [o for o, m in zip(boxes.objects, mask) if m]
+    lo, hi = _boxes([obj])
+    gaps = np.linalg.norm(np.maximum(0.0, np.maximum(boxes.lo[mask] - hi, lo - boxes.hi[mask])), axis=1)
     order = np.argsort(gaps, kind='stable')
     return [(others[i], float(gaps[i])) for i in order if gaps[i] <= params.next_to_distance]
 
@@ -229,6 +256,7 @@ def describe(obj, objects, planes=(), params=RelationParams(), with_next_to=True
     """Where ``obj`` is, in words: "on the diningtable, 0.30 m from the laptop",
     "on a surface at 0.75 m", "next to nothing the map knows" ...; without
     ``with_next_to`` only what it stands on ('' for nothing)."""
+    objects = _as_boxes(objects)
     below, plane = support_of(obj, objects, planes, params)
     parts = []
     if below is not None:
