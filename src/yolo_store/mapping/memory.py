@@ -185,8 +185,10 @@ class MapMemory:
             last = max(docs, key=lambda d: float(d.get('deleted_at', 0)))
             try:
                 p, z = hq.vec3(last['position'], 'position'), hq.vec3(last['size'], 'size')
+                if last['label'] not in rows:
+                    rows[last['label']] = self.log.rows_of(last['label'])
                 s, complete = self.sightings(last['label'], p, z, int(last['first_message_id']),
-                                             int(last['last_message_id']), limit)
+                                             int(last['last_message_id']), limit, rows[last['label']])
             except (KeyError, TypeError, ValueError, QueryError):
                 s, complete = [], False
             ghost = dict(last, id=object_id)

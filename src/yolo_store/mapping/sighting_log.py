@@ -16,6 +16,18 @@ from yolo_store.mapping.history_query import Sighting
 from yolo_store.mapping.query import label_key
 
 
+CELL = 1.0          # m, the xy cells an object's boxes are looked up in
+
+
+def _cell_keys_ij(i, j):
+    return (np.asarray(i, dtype=np.int64) << 32) + (np.asarray(j, dtype=np.int64) & 0xFFFFFFFF)
+
+
+def _cell_keys(xy):
+    ij = np.floor(np.asarray(xy, dtype=np.float64) / CELL).astype(np.int64)
+    return _cell_keys_ij(ij[:, 0], ij[:, 1])
+
+
 class SightingLog:
     def __init__(self, capacity=500000):
         self.capacity = max(1, int(capacity))
@@ -88,20 +100,31 @@ class SightingLog:
             self._n += k
 
     def rows_of(self, label):
-        """Rows of this label (to pass to ``find`` for many objects of one label)."""
+        """Rows of this label, grouped by xy cell (``CELL`` m): (rows, their sorted cell
+        keys), to pass to ``find`` for many objects of one label."""
         with self._lock:
             code = self._codes.get(label_key(label))
             n = len(self)
             if code is None or n == 0:
-                return np.zeros(0, dtype=np.int64)
-            return np.flatnonzero(self._lab[:n] == code)
+                return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+            rows = np.flatnonzero(self._lab[:n] == code)
+            keys = _cell_keys(self._xyz[rows, :2])
+            order = np.argsort(keys, kind='stable')
+            return rows[order], keys[order]
 
     def find(self, label, position, size, first_message_id, last_message_id, limit, rows=None):
         """(sightings newest first, at most ``limit``; how many there are in the log) of an
         object of ``label`` at ``position`` with ``size`` fused from messages
         ``first_message_id``..``last_message_id``; ``rows``: ``rows_of(label)``."""
-        if rows is None:
-            rows = self.rows_of(label)
+        rows, keys = self.rows_of(label) if rows is None else rows
+        # Only the cells the object's reach overlaps: a few searchsorted ranges.
+        lo = np.floor((np.asarray(position[:2], dtype=np.float64) - np.asarray(size[:2])) / CELL).astype(np.int64)
+        hi = np.floor((np.asarray(position[:2], dtype=np.float64) + np.asarray(size[:2])) / CELL).astype(np.int64)
+        if (hi - lo + 1).prod() <= 64:
+            ii, jj = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1), indexing='ij')
+            wanted = _cell_keys_ij(ii.ravel(), jj.ravel())
+            starts, stops = np.searchsorted(keys, wanted), np.searchsorted(keys, wanted, 'right')
+            rows = np.concatenate([rows[a:b] for a, b in zip(starts, stops)])
         with self._lock:
             n = len(self)
             code = self._codes.get(label_key(label))
