@@ -133,6 +133,7 @@ class ObjectMap:
         self._removed_log = []          # what a checkpoint keeps of the objects replayed as seen empty
         self._last_checkpoint = 0       # message_id of the newest checkpoint (taken or found)
         self.checkpoint_used = None     # message_id of the checkpoint the map was rebuilt from
+        self.on_fused = None            # called with every list of fused arrays (the map's memory)
 
     # ---- readiness -------------------------------------------------------------------
     @property
@@ -427,6 +428,8 @@ class ObjectMap:
             self._replay_forgotten(self.fused.last_message_id + 1, result)
         for checkpoint in checkpoints:
             self._write_checkpoint(checkpoint)
+        if self.on_fused is not None:
+            self.on_fused(arrays)
         t_fused = time.perf_counter()
         for message_id, problem in result.problems[:20]:
             self.log.warning('message_id %d: %s (box left out)' % (message_id, problem))
