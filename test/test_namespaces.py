@@ -95,5 +95,6 @@ def play(rospy, start_node, data, ns, start, launch):
     finally:
         sub.unregister()
     log = player.log()
-    assert 'done: %d frames published' % FRAMES in log and '0 lock-step timeouts' in log, log
+    assert 'done: %d frames published' % FRAMES in log and '0 lock-step timeouts' in log, (
+        log + '\n---- launch ----\n' + launch.log()[-8000:])
     player.stop()

@@ -323,11 +323,31 @@ class TumPlayerNode:
                 return
             self._tick_clock()
             time.sleep(0.05)
-        # Whoever takes the clouds looks up tf: give its /tf connection a moment too.
-        deadline = time.monotonic() + 2.0
-        while self.pub_tf.get_num_connections() == 0 and time.monotonic() < deadline and not rospy.is_shutdown():
+        # A node that takes the clouds and reads /tf must be connected on /tf too before the
+        # first frame: its connections come up one by one, and a transform published before
+        # its /tf connection exists is lost to it (its lookup of frame 0 then waits on a clock
+        # that lock-step holds still).
+        missing = self._tf_readers_not_connected()
+        while missing and not rospy.is_shutdown():
+            if time.monotonic() > deadline:
+                rospy.logwarn('play_tum: %s read %s and /tf but are not connected on /tf after %.0f s; playing anyway',
+                              ', '.join(sorted(missing)), self.cloud_topic, self.wait_for_subscribers)
+                return
             self._tick_clock()
             time.sleep(0.05)
+            missing = self._tf_readers_not_connected()
+
+    def _tf_readers_not_connected(self):
+        """Cloud subscribers that subscribe to /tf (by the master) but have no /tf connection yet."""
+        import rosgraph
+        cloud_readers = {c.endpoint_id for c in self.pub_cloud.impl.connections}
+        tf_connected = {c.endpoint_id for c in self.pub_tf.impl.connections}
+        try:
+            _, subs, _ = rosgraph.Master(rospy.get_name()).getSystemState()
+        except (OSError, rosgraph.MasterError):
+            return set()
+        tf_readers = {n for topic, nodes in subs if topic == '/tf' for n in nodes}
+        return (cloud_readers & tf_readers) - tf_connected
 
     # ------------------------------------------------------------------ main loop
     def _show_progress(self, done, t0, final=False):
