@@ -51,8 +51,8 @@ def main():
         answered = None
         while answered is None and time.monotonic() - t0 < TIMEOUT_S and launch.poll() is None:
             try:
-                rospy.wait_for_service('/yolo/detect', timeout=1.0)
-                rospy.ServiceProxy('/yolo/detect', Detect)(image)
+                rospy.wait_for_service('yolo/detect', timeout=1.0)
+                rospy.ServiceProxy('yolo/detect', Detect)(image)
                 answered = time.monotonic()
             except (rospy.ROSException, rospy.ServiceException):
                 time.sleep(0.05)     # not up yet, or up and still loading
