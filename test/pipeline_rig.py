@@ -7,6 +7,7 @@ import os
 import yaml
 
 from helpers import REPO, wait_for
+from yolo_store.node_params import PlayerParams
 from yolo_store.storage.object_store import ObjectStore
 from yolo_store.msg import StageTiming
 
@@ -40,7 +41,9 @@ class Pipeline:
         db.update(mongodb_uri=self.uri, database=database,
                   spool_path=str(self.tmp / ('%s_%d.spool' % (ns.strip('/'), run))))
         mapping = config('object_mapping.yaml')
-        mapping.update(cloud_topic='cloud', camera_frame=self.camera_frame, map_frame='map')
+        # The player's frames in flight may all arrive before the detector takes one (as demo.launch).
+        mapping.update(cloud_topic='cloud', camera_frame=self.camera_frame, map_frame='map',
+                       waiting_clouds=PlayerParams().frames_in_flight)
         mapping.update(mapping_params)
         fusion = config('object_map.yaml')
         fusion.update(mongodb_uri=self.uri, database=database, map_frame='map', poll_rate=5.0)
