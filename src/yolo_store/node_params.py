@@ -19,6 +19,20 @@ from yolo_store.mapping.relations import RelationParams
 from yolo_store.storage.mongo_uri import MongoParams
 
 FLAT = {'flat': True}
+
+
+def require_positive(params, *names):
+    """Each named field > 0 (numbers of seconds, rates), else ValueError naming it."""
+    for name in names:
+        if not getattr(params, name) > 0:
+            raise ValueError('%s must be > 0, got %r' % (name, getattr(params, name)))
+
+
+def require_at_least_one(params, *names):
+    """Each named field >= 1 (counts), else ValueError naming it."""
+    for name in names:
+        if getattr(params, name) < 1:
+            raise ValueError('%s must be >= 1, got %r' % (name, getattr(params, name)))
 # Relative names: the HSR's topics at the root namespace, a robot's own in a namespace.
 CLOUD_TOPIC = 'hsrb/head_rgbd_sensor/depth_registered/rectified_points'
 CAMERA_FRAME = 'head_rgbd_sensor_rgb_frame'
@@ -77,8 +91,7 @@ class ObjectMappingParams:
     lift: lifting.LiftParams = field(default_factory=lifting.LiftParams, metadata=FLAT)
 
     def check(self):
-        if self.waiting_clouds < 1:
-            raise ValueError('waiting_clouds must be >= 1, got %r' % (self.waiting_clouds,))
+        require_at_least_one(self, 'waiting_clouds')
         if self.estimator not in lifting.ESTIMATORS:
             raise ValueError('estimator must be one of %s, got %r' % (', '.join(lifting.ESTIMATORS), self.estimator))
         if self.detection_mode not in ('service', 'topic'):
@@ -104,9 +117,7 @@ class DatabaseParams:
     retry_max_s: float = 5.0
 
     def check(self):
-        for name in ('server_timeout_s', 'retry_initial_s', 'retry_max_s'):
-            if not getattr(self, name) > 0:
-                raise ValueError('%s must be > 0, got %r' % (name, getattr(self, name)))
+        require_positive(self, 'server_timeout_s', 'retry_initial_s', 'retry_max_s')
         return self
 
 
@@ -120,8 +131,7 @@ class MongoServerParams:
     check_period_s: float = 1.0
 
     def check(self):
-        if not self.check_period_s > 0:
-            raise ValueError('check_period_s must be > 0, got %r' % (self.check_period_s,))
+        require_positive(self, 'check_period_s')
         return self
 
 
@@ -168,17 +178,12 @@ class ObjectMapParams:
     existence: ExistenceParams = field(default_factory=ExistenceParams)
 
     def check(self):
-        for name in ('poll_rate', 'publish_rate'):
-            if not getattr(self, name) > 0:
-                raise ValueError('%s must be > 0, got %r' % (name, getattr(self, name)))
-        if self.max_arrays_per_update < 1:
-            raise ValueError('max_arrays_per_update must be >= 1, got %r' % (self.max_arrays_per_update,))
+        require_positive(self, 'poll_rate', 'publish_rate')
+        require_at_least_one(self, 'max_arrays_per_update')
         if self.checkpoint_every < 0:
             raise ValueError('checkpoint_every must be >= 0 (0: no checkpoints), got %r' % (self.checkpoint_every,))
         self.relations()   # fails fast on a bad relation parameter
-        for name in ('history_limit', 'history_max_arrays', 'history_log_boxes'):
-            if getattr(self, name) < 1:
-                raise ValueError('%s must be >= 1, got %r' % (name, getattr(self, name)))
+        require_at_least_one(self, 'history_limit', 'history_max_arrays', 'history_log_boxes')
         if not self.plane_period_s >= 0:
             raise ValueError('plane_period_s must be >= 0, got %r' % (self.plane_period_s,))
         return self
@@ -226,10 +231,8 @@ class PlayerParams:
     def check(self):
         if self.mode not in ('lockstep', 'realtime'):
             raise ValueError('mode must be lockstep or realtime, got %r' % (self.mode,))
-        if not self.rate > 0:
-            raise ValueError('rate must be > 0, got %r' % (self.rate,))
-        if self.frames_in_flight < 1:
-            raise ValueError('frames_in_flight must be >= 1, got %r' % (self.frames_in_flight,))
+        require_positive(self, 'rate')
+        require_at_least_one(self, 'frames_in_flight')
         return self
 
 

@@ -218,13 +218,21 @@ class ObjectMapNode:
         return QueryObjectsResponse(success=True, message=r.message, objects=[to_map_object(*o) for o in found],
                                     distances=r.distances, places=places)
 
-    def handle_history(self, req):
+    def _ask_memory(self, question, *args):
+        """(answer, None), or (None, why not) when the map is not ready, the question is bad
+        or the database does not answer."""
         try:
-            histories, message = self.memory.history(req.target, req.limit)
+            return question(*args), None
         except (NotReady, QueryError) as e:
-            return QueryHistoryResponse(success=False, message=str(e))
+            return None, str(e)
         except DB_ERRORS as e:
-            return QueryHistoryResponse(success=False, message='database not reachable (%s)' % short_error(e))
+            return None, 'database not reachable (%s)' % short_error(e)
+
+    def handle_history(self, req):
+        answer, refusal = self._ask_memory(self.memory.history, req.target, req.limit)
+        if refusal is not None:
+            return QueryHistoryResponse(success=False, message=refusal)
+        histories, message = answer
         self.memory_marker_pub.publish(trail_markers(histories, self.map_frame))
         reply = QueryHistoryResponse(success=True, message=message)
         for i, h in enumerate(histories):
@@ -240,12 +248,10 @@ class ObjectMapNode:
         return reply
 
     def handle_changes(self, req):
-        try:
-            changes, message = self.memory.changes(req.since)
-        except (NotReady, QueryError) as e:
-            return QueryChangesResponse(success=False, message=str(e))
-        except DB_ERRORS as e:
-            return QueryChangesResponse(success=False, message='database not reachable (%s)' % short_error(e))
+        answer, refusal = self._ask_memory(self.memory.changes, req.since)
+        if refusal is not None:
+            return QueryChangesResponse(success=False, message=refusal)
+        changes, message = answer
         self.memory_marker_pub.publish(change_markers(changes, self.map_frame))
         reply = QueryChangesResponse(success=True, message=message)
         for c in changes:
