@@ -8,7 +8,10 @@ serial (one cloud at a time, one frame in flight): replay_fps_serial and the rat
 replay_speedup_vs_serial.  Also the median per stage (pipelined), the wall time, and the
 resident memory of every node after the pipelined replay, ``rss_mb_<node>`` (VmRSS of the
 node's process; for a node that runs a server process, ``rss_mb_<node>_children`` is that
-process's).
+process's).  And the CPU time every node (with its children) spent per frame between the
+first and the last timing message, ``cpu_ms_per_frame_<node>``, their sum
+``cpu_ms_per_frame_all`` and what it allows on this machine's cores even if every node ran
+in parallel all the time, ``replay_fps_cpu_bound`` (cores x 1000 / the sum).
 
     python3 bench/bench_replay.py [--data DIR] [--frames N] [--frames-in-flight K] [--no-serial]
 """
@@ -54,8 +57,28 @@ def children(pid):
     return out
 
 
+def cpu_s(pid):
+    """User + system CPU time of a process [s] (0 when it is gone)."""
+    try:
+        with open('/proc/%d/stat' % pid) as f:
+            fields = f.read().rsplit(')', 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / float(os.sysconf('SC_CLK_TCK'))
+
+
+def node_cpu(caller):
+    """{node name: CPU seconds of its process and its children} of every node but ``caller``."""
+    return {name: cpu_s(pid) + sum(cpu_s(k) for k in children(pid)) for name, pid in node_pids(caller)}
+
+
 def node_memory(caller):
     """(node name, its RSS, its children's RSS) [MB] of every node on the master but ``caller``."""
+    return [(name, rss_mb(pid), sum(rss_mb(k) for k in children(pid))) for name, pid in node_pids(caller)]
+
+
+def node_pids(caller):
+    """(node name, process id) of every node on the master but ``caller``."""
     import xmlrpc.client
     import rosgraph
     master = rosgraph.Master(caller)
@@ -68,7 +91,7 @@ def node_memory(caller):
         except (OSError, rosgraph.MasterError, xmlrpc.client.Error):
             continue      # gone meanwhile
         if code == 1:
-            out.append((name, rss_mb(pid), sum(rss_mb(k) for k in children(pid))))
+            out.append((name, pid))
     return out
 
 
@@ -108,16 +131,22 @@ def replay(data, frames, pipelined, frames_in_flight):
         subs = [rospy.Subscriber('timing', StageTiming, on_timing, queue_size=1000),
                 rospy.Subscriber('play_tum/done', Bool, lambda m: done.append(m.data), queue_size=1)]
         deadline = time.monotonic() + 1800
+        cpu_first = None      # CPU times at the first frame: start-up is not a frame's work
         while not done and time.monotonic() < deadline and launch.poll() is None:
+            if cpu_first is None and arrivals:
+                cpu_first, frames_first = node_cpu(rospy.get_name()), len(arrivals)
             time.sleep(0.2)
+        cpu_last, frames_last = node_cpu(rospy.get_name()), len(arrivals)
         time.sleep(1.0)
         for s in subs:
             s.unregister()
         wall = time.monotonic() - start
         memory = node_memory(rospy.get_name())
-        if len(arrivals) < 2:
+        if len(arrivals) < 2 or cpu_first is None or frames_last <= frames_first:
             sys.exit('bench_replay: no timing messages (see %s/launch.log)' % home)
-        return (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]), len(arrivals), stages, wall, memory
+        cpu = {name: 1e3 * (cpu_last[name] - cpu_first[name]) / (frames_last - frames_first)
+               for name in cpu_last if name in cpu_first}
+        return (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]), len(arrivals), stages, wall, memory, cpu
     finally:
         os.killpg(launch.pid, signal.SIGINT)
         try:
@@ -151,7 +180,7 @@ def main():
         sys.exit('bench_replay: no sequence at %s' % args.data)
     if args.child:
         import numpy as np
-        fps, frames, stages, wall, memory = replay(args.data, args.frames, args.child == 'pipelined',
+        fps, frames, stages, wall, memory, cpu = replay(args.data, args.frames, args.child == 'pipelined',
                                                    args.frames_in_flight)
         print('fps: %.2f' % fps)
         print('frames: %d' % frames)
@@ -165,6 +194,8 @@ def main():
             print('rss_mb_%s: %.0f' % (key, own))
             if kids:
                 print('rss_mb_%s_children: %.0f' % (key, kids))
+        for name, ms in sorted(cpu.items()):
+            print('cpu_ms_per_frame_%s: %.1f' % (name.strip('/').replace('/', '_'), ms))
         return
     from yolo_store.node_params import PlayerParams
     in_flight = args.frames_in_flight or PlayerParams().frames_in_flight
@@ -179,6 +210,14 @@ def main():
     print('replay_wall_s: %s' % piped['wall_s'])
     for key in sorted(k for k in piped if k.startswith('rss_mb_')):
         print('%s: %s' % (key, piped[key]))
+    cpu = {k: float(v) for k, v in piped.items() if k.startswith('cpu_ms_per_frame_')}
+    for key in sorted(cpu):
+        print('%s: %.1f' % (key, cpu[key]))
+    # Frames per second that the CPU work of a frame allows on this machine's cores, even if
+    # every node's work ran in parallel all the time.
+    print('cpu_ms_per_frame_all: %.1f' % sum(cpu.values()))
+    print('replay_cores: %d' % os.cpu_count())
+    print('replay_fps_cpu_bound: %.1f' % (os.cpu_count() * 1e3 / sum(cpu.values())))
     if not args.no_serial:
         serial = run_child(args, False, 1)
         print('replay_fps_serial: %s' % serial['fps'])
