@@ -34,6 +34,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'test'))
 
+from helpers import stop_process_group  # noqa: E402
 from tum_detections import tum_pom_arrays  # noqa: E402
 from yolo_store.mapping.fusion import FusedMap, FusionConfig, boxes_from_array  # noqa: E402
 from yolo_store.storage.object_store import ObjectStore  # noqa: E402
@@ -119,11 +120,7 @@ def measure_start(uri, expected, topic, rebuild=False, launch=False, settled=Non
         return done['at'] - t0
     finally:
         sub.unregister()
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
+        stop_process_group(proc, 30)
 
 
 def drop_newest_checkpoint(maps):

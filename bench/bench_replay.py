@@ -18,13 +18,14 @@ in parallel all the time, ``replay_fps_cpu_bound`` (cores x 1000 / the sum).
 import argparse
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
 import time
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(REPO, 'test'))
+from helpers import stop_process_group  # noqa: E402
 
 
 def rss_mb(pid):
@@ -148,11 +149,7 @@ def replay(data, frames, pipelined, frames_in_flight):
                for name in cpu_last if name in cpu_first}
         return (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]), len(arrivals), stages, wall, memory, cpu
     finally:
-        os.killpg(launch.pid, signal.SIGINT)
-        try:
-            launch.wait(60)
-        except subprocess.TimeoutExpired:
-            os.killpg(launch.pid, signal.SIGKILL)
+        stop_process_group(launch, 60)
         log.close()
         shutil.rmtree(home, ignore_errors=True)
 

@@ -6,13 +6,14 @@ The map's start-up, ``startup_s_map_100000``, is measured by bench_fusion.py.
 """
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
 import time
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(REPO, 'test'))
+from helpers import stop_process_group  # noqa: E402
 FRAMES = os.path.join(REPO, '..', 'shared', 'data', 'tum_fr1_desk')
 TIMEOUT_S = 300
 
@@ -61,11 +62,7 @@ def main():
         print('startup_s_detector: %.2f' % (answered - t0))
         sys.stdout.flush()
     finally:
-        os.killpg(launch.pid, signal.SIGINT)
-        try:
-            launch.wait(30)
-        except subprocess.TimeoutExpired:
-            os.killpg(launch.pid, signal.SIGKILL)
+        stop_process_group(launch, 30)
         log.close()
         shutil.rmtree(home, ignore_errors=True)
 

@@ -42,6 +42,7 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+from helpers import stop_process_group  # noqa: E402
 from yolo_store.storage.local_server import LocalServer, free_port  # noqa: E402
 
 TIERS = ('unit', 'db', 'ros', 'e2e')        # lowest first
@@ -132,11 +133,7 @@ def ros_master(ros_home):
             pytest.fail('roscore did not start, see %s' % log.name)
         time.sleep(0.1)
     yield uri
-    os.killpg(proc.pid, signal.SIGINT)
-    try:
-        proc.wait(10)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
+    stop_process_group(proc, 10)
     log.close()
 
 
@@ -185,13 +182,8 @@ class NodeProcess:
             self.proc.wait()
 
     def stop(self, timeout=10):
-        if not self.running():
-            return
-        os.killpg(self.proc.pid, signal.SIGINT)
-        try:
-            self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.kill9()
+        if self.proc is not None:
+            stop_process_group(self.proc, timeout)
 
 
 def _node_executable(script):

@@ -1,5 +1,7 @@
-"""Helpers for tests: recorded data paths and polling."""
+"""Helpers for tests and benchmarks: recorded data paths, polling, stopping processes."""
 import os
+import signal
+import subprocess
 import time
 
 import pytest
@@ -34,3 +36,17 @@ def service_provider(name):
         return rosgraph.Master('/pytest_helpers').lookupService(name)
     except rosgraph.MasterError:     # no provider
         return None
+
+
+def stop_process_group(proc, timeout=30):
+    """Stop a process started with ``start_new_session=True`` and everything it started:
+    SIGINT to its group (roslaunch and rospy shut down cleanly on it), SIGKILL to the group
+    after ``timeout`` s; then reap it."""
+    if proc.poll() is not None:
+        return
+    os.killpg(proc.pid, signal.SIGINT)
+    try:
+        proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()

@@ -1,13 +1,14 @@
 """launch/database.launch (or launch/yolo_store.launch, several times) through a real roslaunch
 on the session's master, each in a namespace of its own, and the processes it runs, found by pid."""
 import os
-import signal
 import subprocess
 import time
 import xmlrpc.client
 from xml.sax.saxutils import quoteattr
 
 import rosgraph
+
+from helpers import stop_process_group
 
 PIPELINES = '''<launch>
 {groups}
@@ -85,13 +86,7 @@ class DatabaseLaunch:
             return None
 
     def stop(self, timeout=40):
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGINT)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait()
+        stop_process_group(self.proc, timeout)
 
 
 def alive(pid):

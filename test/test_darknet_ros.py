@@ -17,7 +17,7 @@ import rospy
 from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import Header
 
-from helpers import REPO, service_provider, wait_for
+from helpers import REPO, service_provider, stop_process_group, wait_for
 from test_object_mapping_node import (BLEACH_BOX, Rig, header, lifted, milk_scene, start_database,
                                        static_transform)
 from test_lifting_real import check_on_object
@@ -172,14 +172,7 @@ class Launch:
             return f.read()
 
     def stop(self):
-        import signal
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGINT)
-            try:
-                self.proc.wait(40)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait()
+        stop_process_group(self.proc, 40)
 
 
 @pytest.mark.e2e

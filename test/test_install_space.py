@@ -9,13 +9,12 @@ few recorded frames: arrays stored in the database, objects in the map, the mode
 """
 import json
 import os
-import signal
 import subprocess
 import time
 
 import pytest
 
-from helpers import REPO, shared_data
+from helpers import REPO, shared_data, stop_process_group
 from yolo_store.storage.local_server import free_port
 
 pytestmark = pytest.mark.e2e
@@ -102,13 +101,7 @@ def test_detector_without_models_names_every_place_it_looked(install_space, tmp_
 
 
 def _stop(proc):
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    stop_process_group(proc, 30)
 
 
 CHECK = r'''

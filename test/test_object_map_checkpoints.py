@@ -10,9 +10,9 @@ import pymongo.errors
 import pytest
 
 import test_fusion
+from object_map_rig import ObjectMapRig
 from yolo_store.msg import pom_Array, pom_msg
 from yolo_store.mapping.fusion import FusionConfig, fuse_all
-from yolo_store.mapping.object_map import ObjectMap
 from yolo_store.storage.history import ArrayHistory, to_document
 from yolo_store.storage.object_store import ObjectStore
 
@@ -38,20 +38,14 @@ def random_history(n, seed):
     return arrays
 
 
-class Rig:
-    def __init__(self, uri):
-        self.uri = uri
-        self.history = ArrayHistory(uri)
-        self.made = []
-
+class Rig(ObjectMapRig):
     def fill(self, arrays):
         self.history.insert_many([to_document(a) for a in arrays])
 
     def map(self, config=None, store=None, **kw):
         kw.setdefault('checkpoint_every', EVERY)
         kw.setdefault('max_arrays_per_update', 30)
-        m = ObjectMap(config or FusionConfig(), ArrayHistory(self.uri), store or ObjectStore(self.uri), **kw)
-        self.made.append(m)
+        m = self.object_map(config, store, **kw)
         assert m.restore(threading.Event())
         return m
 
@@ -71,12 +65,6 @@ class Rig:
                 {'kind': {'$in': ['object', 'removed']}})), key=lambda d: (d['kind'], d['_id']))
         finally:
             store.close()
-
-    def close(self):
-        for m in self.made:
-            m.history.close()
-            m.object_store.close()
-        self.history.close()
 
 
 @pytest.fixture

@@ -7,11 +7,12 @@ import time
 import genpy
 import pytest
 
+from object_map_rig import ObjectMapRig
+
 from yolo_store.mapping.fusion import FusedMap, FusionConfig
 from yolo_store.storage.object_store import ObjectStore
 from yolo_store.msg import pom_Array, pom_msg
-from yolo_store.mapping.object_map import NOT_LOADED, ObjectMap
-from yolo_store.storage.history import ArrayHistory
+from yolo_store.mapping.object_map import NOT_LOADED
 
 PLACES = [(0.6 * i, 0.5, 0.8) for i in range(8)]   # eight cups 0.6 m apart
 
@@ -31,28 +32,9 @@ def cups_array(seq, places=PLACES):
     return a
 
 
-class Stores:
-    def __init__(self, uri):
-        self.uri = uri
-        self.history = ArrayHistory(uri)
-        self.made = []
-
-    def object_map(self, object_store=None, **kw):
-        store = object_store or ObjectStore(self.uri)
-        m = ObjectMap(FusionConfig(min_times_seen=1), ArrayHistory(self.uri), store, **kw)
-        self.made.append(m)
-        return m
-
-    def close(self):
-        for m in self.made:
-            m.history.close()
-            m.object_store.close()
-        self.history.close()
-
-
 @pytest.fixture
 def stores(mongo_server):
-    s = Stores(mongo_server.uri)
+    s = ObjectMapRig(mongo_server.uri, FusionConfig(min_times_seen=1))
     yield s
     s.close()
 
