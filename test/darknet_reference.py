@@ -105,16 +105,27 @@ class LibDarknet:
         return found
 
 
-_worker = None
-
-
-def _worker_start(*args):
-    global _worker
-    _worker = LibDarknet(*args)
-
-
-def _worker_call(method, args):
-    return getattr(_worker, method)(*args)
+def _worker_main(conn, args):
+    """A LibDarknet made of ``args``, answering (method, args) requests on ``conn`` with
+    ('ok', result) or ('error', message); its construction answers first."""
+    try:
+        worker = LibDarknet(*args)
+    except Exception as e:      # noqa: BLE001 -- sent to the caller, which raises it
+        conn.send(('error', '%s: %s' % (type(e).__name__, e)))
+        return
+    conn.send(('ok', None))
+    while True:
+        try:
+            request = conn.recv()
+        except EOFError:
+            return
+        if request is None:
+            return
+        method, call_args = request
+        try:
+            conn.send(('ok', getattr(worker, method)(*call_args)))
+        except Exception as e:  # noqa: BLE001
+            conn.send(('error', '%s: %s' % (type(e).__name__, e)))
 
 
 class LibDarknetProcess:
@@ -122,25 +133,53 @@ class LibDarknetProcess:
 
     Debian's libdarknet is built with -ffast-math: loading it switches the whole process
     to flush-to-zero floating point. A worker process keeps the caller's numerics intact.
+    A worker that fails to load the network raises DarknetError here (a process pool would
+    start it again for ever).
     """
 
     def __init__(self, cfg_path, weights_path, width=None, height=None, library=LIBDARKNET):
         import multiprocessing
-        self.pool = multiprocessing.get_context('spawn').Pool(
-            1, initializer=_worker_start, initargs=(cfg_path, weights_path, width, height, library))
+        context = multiprocessing.get_context('spawn')
+        self.conn, child = context.Pipe()
+        self.process = context.Process(target=_worker_main, daemon=True,
+                                       args=(child, (cfg_path, weights_path, width, height, library)))
+        self.process.start()
+        child.close()
+        self._answer()
+
+    def _answer(self):
+        try:
+            status, value = self.conn.recv()
+        except EOFError:
+            raise DarknetError('the darknet worker process ended (exit code %s)' % self.process.exitcode)
+        if status != 'ok':
+            raise DarknetError(value)
+        return value
+
+    def _call(self, method, *args):
+        self.conn.send((method, args))
+        return self._answer()
 
     def detect(self, rgb, thresh=0.5, nms=0.45):
-        return self.pool.apply(_worker_call, ('detect', (rgb, thresh, nms)))
+        return self._call('detect', rgb, thresh, nms)
 
     def predict(self, tensor, count):
-        return self.pool.apply(_worker_call, ('predict', (tensor, count)))
+        return self._call('predict', tensor, count)
 
     def resize(self, width, height):
-        return self.pool.apply(_worker_call, ('resize', (width, height)))
+        return self._call('resize', width, height)
 
     def close(self):
-        self.pool.terminate()
-        self.pool.join()
+        if self.process.is_alive():
+            try:
+                self.conn.send(None)
+            except OSError:
+                pass
+            self.process.join(10)
+            if self.process.is_alive():
+                self.process.terminate()
+                self.process.join()
+        self.conn.close()
 
     def __enter__(self):
         return self

@@ -410,3 +410,12 @@ def test_command_line_converter(tmp_path):
     darknet.write_random_weights(os.path.join(DEBIAN_CFG, 'yolov2-tiny.cfg'), wrong)
     assert darknet.main([os.path.join(d, 'yolov3-tiny.cfg'), wrong, str(tmp_path / 'x.onnx')]) == 1
     assert not os.path.exists(str(tmp_path / 'x.onnx'))
+
+
+def test_the_reference_worker_that_cannot_load_the_network_says_so(tmp_path):
+    """A cfg that is not there: the worker cannot load the network, and the caller gets
+    that error instead of a worker started again and again and a call that never returns."""
+    weights = tmp_path / 'yolov2-tiny.weights'
+    darknet.write_random_weights(os.path.join(DEBIAN_CFG, 'yolov2-tiny.cfg'), str(weights), seed=1)
+    with pytest.raises(darknet.DarknetError, match='cannot read cfg .*missing.cfg'):
+        darknet_reference.LibDarknetProcess(str(tmp_path / 'missing.cfg'), str(weights), 224, 224)
