@@ -189,7 +189,7 @@ class ObjectMappingNode:
         rospy.Subscriber(self.cloud_topic, PointCloud2, self._on_cloud, queue_size=2, buff_size=2 ** 24)
         rospy.loginfo('object_mapping: clouds from %s, detection by %s %s, estimator "%s", map frame "%s"',
                       rospy.resolve_name(self.cloud_topic), self.detection_mode,
-                      self.detect_service if self.detection_mode == 'service' else self.boxes_topic,
+                      rospy.resolve_name(self.detect_service if self.detection_mode == 'service' else self.boxes_topic),
                       self.estimator, self.map_frame)
 
     # ------------------------------------------------------------ input
