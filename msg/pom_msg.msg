@@ -10,3 +10,6 @@ float64 z
 float64 lx
 float64 ly
 float64 lz
+# The object's 2D detection box touched the image border: the object is seen in part
+# (false in arrays stored before this field existed).
+bool cut

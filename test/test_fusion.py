@@ -3,6 +3,7 @@ filter, shape, replacement, weighted averaging, label votes, persistence."""
 import random
 from types import SimpleNamespace as NS
 
+import numpy as np
 import pytest
 
 from yolo_store.mapping.fusion import (Box, FusedMap, FusionConfig, FusionConfigError, boxes_from_array,
@@ -518,6 +519,21 @@ def test_bad_boxes_are_named_and_left_out():
     fused = FusedMap()
     r = fused.update([arr])
     assert len(fused) == 1 and [m for m, _ in r.problems] == [1, 1, 1, 1]
+
+
+def test_the_cut_flag_of_each_stored_box_reaches_the_fusion():
+    from yolo_store.msg import Label, pom_Array, pom_msg
+    array = pom_Array(message_id=1)
+    for i, cut in enumerate((True, False)):
+        array.msgs.append(pom_msg(element_id=i, label=Label(name='tvmonitor', confidence=0.8), x=float(i),
+                                  lx=0.5, ly=0.5, lz=0.5, cut=cut))
+    boxes, problems = boxes_from_array(array)
+    assert problems == [] and [b.cut for b in boxes] == [True, False]
+    # A message of before the field (no ``cut``) is whole; a value that is no truth value is named.
+    assert [b.cut for b in boxes_from_array(pom(2, [box(0, 0, 0)]))[0]] == [False]
+    array.msgs[0].cut = np.array([True, False])
+    boxes, problems = boxes_from_array(array)
+    assert [b.cut for b in boxes] == [False] and len(problems) == 1 and 'box 0' in problems[0], problems
 
 
 # ---- incremental == full re-fusion, persistence -------------------------------------------

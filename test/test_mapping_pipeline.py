@@ -81,6 +81,21 @@ def test_a_recorded_cloud_is_lifted_stored_and_timed_per_stage():
     check_on_object(lifting.Lifted(centre=np.array([p.x, p.y, p.z]), size=np.array([p.lx, p.ly, p.lz])), obj)
 
 
+def test_a_box_at_the_image_border_is_stored_as_cut_one_inside_as_whole():
+    # The bottle's box, once as detected and once reaching the top border of the image:
+    # the stored pom_msgs say which one showed the object in part.
+    xyz, rgb = pcd.pcd_to_arrays(shared_data('pcl_organized', OBJECTS['bleach_bottle'][0]))
+    map_from_camera, _ = object_frame(xyz, OBJECTS['bleach_bottle'][1])
+    inside = BoundingBox(Class='bottle', probability=0.98, xmin=403, ymin=52, xmax=492, ymax=269)
+    at_border = BoundingBox(Class='bottle', probability=0.9, xmin=403, ymin=0, xmax=492, ymax=269)
+    db = Database()
+    for box, cut in ((inside, False), (at_border, True)):
+        out = mapper(db, lambda header, image: [box], lambda frame, stamp: map_from_camera).process(
+            cloud(13.0 + cut, xyz.copy(), rgb))
+        assert out.reason == '' and len(out.array.msgs) == 1, out.reason
+        assert out.array.msgs[0].cut is cut
+
+
 def test_bad_clouds_and_failing_parts_are_skipped_with_the_reason():
     db = Database()
     m = mapper(db)

@@ -65,7 +65,7 @@ def test_document_layout_follows_mongodb_store(store):
     assert doc['header'] == {'seq': 0, 'stamp': {'secs': 1700000000, 'nsecs': 250}, 'frame_id': 'map'}
     assert doc['msgs'][1] == {'header': {'seq': 0, 'stamp': {'secs': 1700000000, 'nsecs': 1}, 'frame_id': 'map'},
                               'element_id': 1, 'label': {'name': 'cup', 'confidence': 0.51},
-                              'x': 2.0, 'y': -2.0, 'z': 0.75, 'lx': 0.1, 'ly': 1.2, 'lz': 0.3}
+                              'x': 2.0, 'y': -2.0, 'z': 0.75, 'lx': 0.1, 'ly': 1.2, 'lz': 0.3, 'cut': False}
     meta = doc['_meta']
     assert meta['stored_type'] == 'yolo_store/pom_Array'
     assert meta['stored_class'] == 'yolo_store.msg._pom_Array.pom_Array'
@@ -186,6 +186,30 @@ def test_unreadable_and_foreign_documents_are_skipped_with_a_warning(store, capl
     assert "std_msgs/String" not in text and 'stored_type None' not in text
     with pytest.raises(StoreDocumentError):
         to_message(bad_msgs)
+
+
+def test_arrays_stored_before_the_cut_flag_read_as_whole_other_missing_fields_are_refused(store):
+    cut = make_array(2, seed=1)
+    cut.msgs[1].cut = True
+    cut.message_id = store.insert(cut)
+    back = to_message(store.find_by_id(cut.message_id))
+    assert back == cut and [m.cut for m in back.msgs] == [False, True]
+    # A document written before pom_msg had ``cut``: read back, its boxes are whole.
+    old = to_document(make_array(2, seed=2), message_id=cut.message_id + 1)
+    for m in old['msgs']:
+        del m['cut']
+    store.collection.insert_one(old)
+    back = to_message(store.find_by_id(old['message_id']))
+    assert [m.cut for m in back.msgs] == [False, False] and [m.x for m in back.msgs] == [3.0, 4.0]
+    # Every other field is still required.
+    no_x = to_document(make_array(1, seed=3), message_id=cut.message_id + 2)
+    del no_x['msgs'][0]['x']
+    with pytest.raises(StoreDocumentError, match='msgs\\[0\\]: field "x" missing'):
+        to_message(no_x)
+    not_bool = to_document(make_array(1, seed=4), message_id=cut.message_id + 3)
+    not_bool['msgs'][0]['cut'] = 'yes'
+    with pytest.raises(StoreDocumentError, match="msgs\\[0\\].cut: expected true or false, got 'yes'"):
+        to_message(not_bool)
 
 
 def test_non_finite_and_negative_values_are_rejected_with_the_element_named(store):

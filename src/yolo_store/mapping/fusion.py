@@ -324,8 +324,9 @@ def _label(name):
 def boxes_from_array(array):
     """(boxes, problems) of a pom_Array-like message.
 
-    A box with a non-finite centre or a negative / non-finite extent, an empty label
-    or a non-finite confidence is left out and described in ``problems``.
+    A box with a non-finite centre or a negative / non-finite extent, an empty label,
+    a non-finite confidence or a ``cut`` that is no truth value is left out and described
+    in ``problems``.  A box without ``cut`` (a message of before the field) is whole.
     """
     boxes, problems = [], []
     array_ns = _stamp_ns(getattr(array, 'header', None))
@@ -335,6 +336,7 @@ def boxes_from_array(array):
             size = (float(m.lx), float(m.ly), float(m.lz))
             label = _label(m.label.name)
             confidence = float(m.label.confidence)
+            cut = bool(getattr(m, 'cut', False))
         except (AttributeError, TypeError, ValueError) as e:
             problems.append('box %d: not a pom_msg (%s)' % (i, e))
             continue
@@ -348,7 +350,7 @@ def boxes_from_array(array):
             problems.append('box %d (%s): confidence is not finite' % (i, label))
         else:
             ns = _stamp_ns(getattr(m, 'header', None)) or array_ns
-            boxes.append(Box(centre, size, label, confidence, ns))
+            boxes.append(Box(centre, size, label, confidence, ns, cut))
     return boxes, problems
 
 

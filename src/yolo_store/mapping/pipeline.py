@@ -58,6 +58,7 @@ def build_pom_array(results, boxes, header, map_frame, message_id=0):
         m.label = Label(name=b.Class, confidence=float(b.probability))
         m.x, m.y, m.z = (float(v) for v in r.centre)
         m.lx, m.ly, m.lz = (float(v) for v in r.size)
+        m.cut = bool(r.cut)
         array.msgs.append(m)
     return array
 

@@ -120,12 +120,21 @@ def message_to_dict(msg):
             for slot, slot_type in zip(msg.__slots__, msg._slot_types)}
 
 
+# Fields added to a message type since documents were stored, with the value that means
+# what a document of before meant: only these may be missing from a stored document.
+ADDED_FIELDS = {'yolo_store/pom_msg': {'cut': False}}
+
+
 def _fill(msg, doc, path):
     if not isinstance(doc, dict):
         raise StoreDocumentError('%s: expected a sub-document, got %s' % (path or 'document', type(doc).__name__))
+    added = ADDED_FIELDS.get(msg._type, {})
     for slot, slot_type in zip(msg.__slots__, msg._slot_types):
         if slot not in doc:
-            raise StoreDocumentError('%s: field "%s" missing' % (path or 'document', slot))
+            if slot not in added:
+                raise StoreDocumentError('%s: field "%s" missing' % (path or 'document', slot))
+            setattr(msg, slot, added[slot])
+            continue
         value = doc[slot]
         where = '%s.%s' % (path, slot) if path else slot
         current = getattr(msg, slot)
@@ -154,7 +163,9 @@ def _fill(msg, doc, path):
                 raise StoreDocumentError('%s: expected a string, got %r' % (where, value))
             setattr(msg, slot, value)
         elif slot_type == 'bool':
-            setattr(msg, slot, bool(value))
+            if not isinstance(value, bool):
+                raise StoreDocumentError('%s: expected true or false, got %r' % (where, value))
+            setattr(msg, slot, value)
         elif 'int' in slot_type and '[' not in slot_type:
             if isinstance(value, bool) or not isinstance(value, int):
                 raise StoreDocumentError('%s: expected an integer, got %r' % (where, value))
