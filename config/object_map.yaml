@@ -34,8 +34,8 @@ cross_class_min_iou: 0.5           # other classes still merge when the boxes co
                                    # volume >= this (a monitor the detector also calls a laptop); 0: never
 label_twin_min_overlap: 0.5        # an object in a heavier one of another class (intersection / smaller volume
                                    # >= this), never detected in one image with it, is hidden as its label twin; 0: never
-cut_views: false                   # true: a box cut by the image border joins the object that could contain it
-                                   # and adds a count, not a position, once that object was seen whole (doc/object_map.md)
+cut_views: true                    # a box cut by the image border joins the object that could contain it and
+                                   # adds a count, not a position, once that object was seen whole (false: every box is whole)
 # Markers
 marker_alpha: 0.6
 text_height: 0.06                  # m, height of the label text

@@ -7,12 +7,17 @@ asserts the failure it fixes, so the scene is known to show it.
 """
 import math
 
+import genpy
 import numpy as np
 import pytest
+from std_msgs.msg import Header
 
 from rendered_scene import camera_pose, pixel_box, render
 from yolo_store.mapping import lifting
-from yolo_store.mapping.fusion import Box, FusedMap, FusionConfig
+from yolo_store.mapping.fusion import Box, FusedMap, FusionConfig, boxes_from_array
+from yolo_store.mapping.pipeline import build_pom_array
+from yolo_store.msg import BoundingBox
+from yolo_store.storage.history import to_document, to_message
 from yolo_store.mapping.existence import ExistenceTracker, evidence_step, prepare_frame
 
 NO_TABLE = ((10.0, 10.1), (10.0, 10.1))
@@ -258,9 +263,9 @@ WALL_TVS_X = 3.0
 WALL_TVS = [((WALL_TVS_X - 0.04, -0.6, 1.3), (0.06, 1.0, 0.6)), ((WALL_TVS_X - 0.04, 0.6, 1.3), (0.06, 1.0, 0.6))]
 
 
-def _wall_tv_views(frames=80, dist=1.4, seed=3):
-    """The lifted boxes, per frame, of the two wall TVs seen by a camera panning from 40
-    degrees left to 40 degrees right at ``dist`` m from the wall, a box per TV showing at
+def _wall_tv_lifted(frames=80, dist=1.4, seed=3):
+    """(2D boxes, lifted boxes) per frame of the two wall TVs seen by a camera panning from
+    40 degrees left to 40 degrees right at ``dist`` m from the wall, a box per TV showing at
     least 300 pixels of it (the boxes of its visible part: cut at the image border)."""
     rng = np.random.default_rng(seed)
     out = []
@@ -272,9 +277,13 @@ def _wall_tv_views(frames=80, dist=1.4, seed=3):
             vv, uu = np.nonzero((hit == i) & np.isfinite(xyz[..., 2]))
             if len(vv) >= 300:
                 boxes.append((int(uu.min()), int(vv.min()), int(uu.max()) + 1, int(vv.max()) + 1))
-        lifted = lifting.lift_boxes(xyz, boxes, pose, labels=['tvmonitor'] * len(boxes))
-        out.append([Box(tuple(r.centre), tuple(r.size), 'tvmonitor', 0.8, cut=r.cut) for r in lifted if r.ok])
+        out.append((boxes, lifting.lift_boxes(xyz, boxes, pose, labels=['tvmonitor'] * len(boxes))))
     return out
+
+
+def _wall_tv_views(lifted_frames):
+    return [[Box(tuple(r.centre), tuple(r.size), 'tvmonitor', 0.8, cut=r.cut) for r in lifted if r.ok]
+            for _, lifted in lifted_frames]
 
 
 def _tvs(views, config):
@@ -285,17 +294,22 @@ def _tvs(views, config):
 
 
 @pytest.fixture(scope='module')
-def wall_tvs():
-    return _wall_tv_views()
+def wall_tv_frames():
+    return _wall_tv_lifted()
+
+
+@pytest.fixture(scope='module')
+def wall_tvs(wall_tv_frames):
+    return _wall_tv_views(wall_tv_frames)
 
 
 def test_two_wall_tvs_seen_in_part_are_two_tvs_not_three(wall_tvs):
     assert any(b.cut for boxes in wall_tvs for b in boxes) and any(not b.cut for boxes in wall_tvs for b in boxes)
     for views in (wall_tvs, wall_tvs[::-1]):
-        old = _tvs(views, FusionConfig()).confirmed_objects()
+        old = _tvs(views, FusionConfig(cut_views=False)).confirmed_objects()
         # The failure: the slivers of one TV at the image border, next to the gap, are a third TV.
         assert len(old) == 3 and any(abs(o.position[1]) < 0.3 for o in old), [o.position for o in old]
-        new = _tvs(views, FusionConfig(cut_views=True))
+        new = _tvs(views, FusionConfig())
         tvs = sorted(new.confirmed_objects(), key=lambda o: o.position[1])
         assert len(tvs) == 2, [o.position for o in tvs]
         for tv, (centre, _) in zip(tvs, WALL_TVS):
@@ -304,6 +318,23 @@ def test_two_wall_tvs_seen_in_part_are_two_tvs_not_three(wall_tvs):
         # Restored, the map goes on as before (the whole views are in the documents).
         restored = FusedMap.from_documents(new.config, new.state_document(), new.object_documents())
         assert [o.whole_views for o in restored.objects()] == [o.whole_views for o in new.objects()]
+
+
+def test_two_wall_tvs_stored_and_read_back_are_two_tvs_with_the_default_rules(wall_tv_frames):
+    # The map node's path: the mapping node's pom_Arrays, their stored documents read back,
+    # the default fusion. The cut flags travel in the arrays.
+    fused = FusedMap(FusionConfig())
+    for message_id, (boxes, lifted) in enumerate(wall_tv_frames, 1):
+        detections = [BoundingBox(Class='tvmonitor', probability=0.8, xmin=b[0], ymin=b[1], xmax=b[2], ymax=b[3])
+                      for b in boxes]
+        array = build_pom_array(lifted, detections, Header(stamp=genpy.Time(100 + message_id)), 'map')
+        stored, problems = boxes_from_array(to_message(to_document(array, message_id=message_id)))
+        assert problems == [] and [b.cut for b in stored] == [r.cut for r in lifted if r.ok]
+        fused.update_boxes(message_id, stored)
+    tvs = sorted(fused.confirmed_objects(), key=lambda o: o.position[1])
+    assert len(tvs) == 2, [o.position for o in tvs]
+    for tv, (centre, _) in zip(tvs, WALL_TVS):
+        assert abs(tv.position[1] - centre[1]) < 0.2, tv.position
 
 
 def test_a_cut_view_counts_for_an_object_seen_whole_but_does_not_move_it():
@@ -318,7 +349,7 @@ def test_a_cut_view_counts_for_an_object_seen_whole_but_does_not_move_it():
     fused.update_boxes(3, [tv, part])
     assert len(fused.objects()) == 2
     # The failure without the rule: the part's centre pulls the TV 0.2 m towards its end.
-    old = FusedMap(FusionConfig())
+    old = FusedMap(FusionConfig(cut_views=False))
     old.update_boxes(1, [tv])
     old.update_boxes(2, [part])
     (obj,) = old.objects()

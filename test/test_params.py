@@ -95,11 +95,12 @@ def test_private_keys_of_roslaunch_are_ignored():
 
 
 def test_the_fingerprint_of_the_default_fusion_config_did_not_change_with_the_rename():
-    # the value stored maps carry (computed before excluded_classes became exclude_classes)
-    assert FusionConfig().fingerprint() == FINGERPRINT_BEFORE_RENAME
+    # the value stored maps carry (computed before excluded_classes became exclude_classes,
+    # and before cut_views, which counts only when on)
+    assert FusionConfig(cut_views=False).fingerprint() == FINGERPRINT_BEFORE_RENAME
 
 
-# FusionConfig().fingerprint() before the rename excluded_classes -> exclude_classes
+# FusionConfig(cut_views=False).fingerprint() before the rename excluded_classes -> exclude_classes
 FINGERPRINT_BEFORE_RENAME = 'e7e4c5fc2026389d'
 
 

@@ -122,7 +122,7 @@ class FusionConfig:
     # than the class's largest extent, class_sizes) and was not detected apart from it in
     # the same image, the nearest; once that object was seen whole it adds a detection,
     # not its position or size.  Unmatched, it is a new object as any box.
-    cut_views: bool = False
+    cut_views: bool = True
 
     def __post_init__(self):
         # Class names in the detector's spelling ("tv" is "tvmonitor"), as the labels are.
