@@ -33,15 +33,14 @@ evidence of every frame's cloud):
     monitors, a picture frame the detector calls a laptop in 3 frames), with every rule;
 ``..._<scene>_<variant>``  the same with rules of issue "rooms it was never tuned on" off:
     ``before`` (none of them), ``class_sizes`` (the lifting's size fit alone), ``class_radius``
-    (and the class radius), ``no_class_sizes`` / ``no_class_radius`` / ``no_detection_rate``
-    (every rule but that one), ``detection_rate_<r>`` (another min_detection_rate), and
-    ``cut_views`` (the default with ``cut_views: true``; on fr1/desk the lifting's cut flags,
-    which pom_msg does not carry, are put into the boxes here); on fr1/desk also
+    (and the class radius, without cut views), ``no_class_sizes`` / ``no_class_radius`` /
+    ``no_detection_rate`` (every rule but that one), ``detection_rate_<r>`` (another min_detection_rate), and
+    ``no_cut_views`` (the default with ``cut_views: false``: every box counts as whole, also
+    those whose pom_msg says ``cut``); on fr1/desk also
     ``input_<W>x<H>`` (other detector input sizes) and ``int8`` (the default with the INT8
     detector model ``yolov3-tiny-int8.onnx`` instead of the float one).
 """
 import collections
-import dataclasses
 import itertools
 import os
 import sys
@@ -53,7 +52,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'
 import benchdoc  # noqa: E402
 import synthetic_room  # noqa: E402
 from helpers import shared_data  # noqa: E402
-from tum_detections import tum_cut_flags, tum_pom_arrays  # noqa: E402
+from tum_detections import tum_pom_arrays  # noqa: E402
 from yolo_store.mapping import lifting
 from yolo_store.conversions import tum  # noqa: E402
 from yolo_store.conversions.cloud import depth_to_xyz  # noqa: E402
@@ -63,12 +62,12 @@ from yolo_store.mapping.existence import ExistenceTracker, evidence_step, prepar
 from yolo_store.conversions.transforms import pose_to_matrix  # noqa: E402
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
-RULES_OFF = dict(class_radius_factor=0.0, min_detection_rate=0.0)
-VARIANTS = (('before', 'before: none of the three rules'), ('class_radius', '+ class radius'),
-            (None, '+ detection rate: the default'), ('class_sizes', 'default + size fit (class_sizes: true)'),
+RULES_OFF = dict(class_radius_factor=0.0, min_detection_rate=0.0, cut_views=False)
+VARIANTS = (('before', 'before: none of the rules'), ('class_radius', '+ class radius'),
+            ('no_cut_views', '+ detection rate: the default without cut views (cut_views: false)'),
+            (None, '+ cut views: the default'), ('class_sizes', 'default + size fit (class_sizes: true)'),
             ('no_class_radius', 'default without the class radius'),
             ('no_detection_rate', 'default without the detection rate'),
-            ('cut_views', 'default + cut views (cut_views: true)'),
             ('input_416x416', 'default, detector input 416 x 416'),
             ('input_640x480', 'default, detector input 640 x 480'),
             ('int8', 'default, INT8 detector model (yolov3-tiny-int8.onnx)'),
@@ -205,18 +204,14 @@ def quality_fr1_desk():
     plain = [boxes_from_array(a)[0] for a in tum_pom_arrays(step=1, class_sizes=False)]
     sized = [boxes_from_array(a)[0] for a in tum_pom_arrays(step=1, class_sizes=True)]
     assert len(frames) == len(sized) == len(plain)
-    # The lifting's cut flags (2D box at the image border), which pom_msg does not carry.
-    cut = [[dataclasses.replace(b, cut=c) for b, c in zip(boxes, flags)]
-           for boxes, flags in zip(plain, tum_cut_flags(step=1))]
-    assert all(len(b) == len(c) for b, c in zip(cut, tum_cut_flags(step=1)))
     quality('fr1_desk', None, fuse_with_evidence(plain, frames, FusionConfig()), truth)
     for variant, boxes, config in (
             ('before', plain, FusionConfig(**RULES_OFF)),
-            ('class_radius', plain, FusionConfig(min_detection_rate=0.0)),
+            ('class_radius', plain, FusionConfig(min_detection_rate=0.0, cut_views=False)),
             ('class_sizes', sized, FusionConfig()),
             ('no_class_radius', plain, FusionConfig(class_radius_factor=0.0)),
             ('no_detection_rate', plain, FusionConfig(min_detection_rate=0.0)),
-            ('cut_views', cut, FusionConfig(cut_views=True))) + tuple(
+            ('no_cut_views', plain, FusionConfig(cut_views=False))) + tuple(
             ('detection_rate_%g' % r, plain, FusionConfig(min_detection_rate=r)) for r in (0.02, 0.05, 0.1)):
         quality('fr1_desk', variant, fuse_with_evidence(boxes, frames, config), truth)
     quality_input_sizes(frames, truth)
@@ -255,11 +250,11 @@ def quality_synthetic_room():
     quality('synthetic_room', None, synthetic_room.room_map(observations, FusionConfig()), truth)
     for variant, params, config in (
             ('before', lifting.LiftParams(), FusionConfig(**RULES_OFF)),
-            ('class_radius', lifting.LiftParams(), FusionConfig(min_detection_rate=0.0)),
+            ('class_radius', lifting.LiftParams(), FusionConfig(min_detection_rate=0.0, cut_views=False)),
             ('class_sizes', sized, FusionConfig()),
             ('no_class_radius', lifting.LiftParams(), FusionConfig(class_radius_factor=0.0)),
             ('no_detection_rate', lifting.LiftParams(), FusionConfig(min_detection_rate=0.0)),
-            ('cut_views', lifting.LiftParams(), FusionConfig(cut_views=True))):
+            ('no_cut_views', lifting.LiftParams(), FusionConfig(cut_views=False))):
         quality('synthetic_room', variant, synthetic_room.room_map(observations, config, params), truth)
 
 

@@ -32,24 +32,17 @@ def tum_pom_arrays(step=1, conf_threshold=0.25, map_frame='map', class_sizes=Fal
     filter has boxes to drop.  ``class_sizes``: the lifting's size fit (as the node);
     ``input_size``: the detector's network input (width, height); ``model``: its model.
     """
-    return _tum_lifted(step, conf_threshold, map_frame, class_sizes, input_size, model)[0]
-
-
-def tum_cut_flags(step=1, conf_threshold=0.25, map_frame='map', class_sizes=False, input_size=(416, 320),
-                  model=DEFAULT_MODEL):
-    """Per array of ``tum_pom_arrays`` the ``lifting.Lifted.cut`` of each of its msgs (its
-    2D box touched the image border), which the pom_msg does not carry."""
-    return _tum_lifted(step, conf_threshold, map_frame, class_sizes, input_size, model)[1]
+    return _tum_arrays(step, conf_threshold, map_frame, class_sizes, input_size, model)
 
 
 @functools.lru_cache(maxsize=6)
-def _tum_lifted(step, conf_threshold, map_frame, class_sizes, input_size, model):
+def _tum_arrays(step, conf_threshold, map_frame, class_sizes, input_size, model):
     folder = shared_data('tum_fr1_desk')
     frames = tum.read_frames(folder)
     trajectory = tum.Trajectory.load(shared_data('tum_fr1_desk', 'groundtruth.txt'))
     detector = Detector(model, conf_threshold=conf_threshold, input_size=input_size)
     params = lifting.LiftParams(class_sizes=class_sizes)
-    arrays, cuts = [], []
+    arrays = []
     for frame in frames[::step]:
         pose = trajectory.pose_at(frame.stamp)
         if pose is None:
@@ -68,5 +61,4 @@ def _tum_lifted(step, conf_threshold, map_frame, class_sizes, input_size, model)
         for i, r in zip(seen, together):
             results[i] = r
         arrays.append(build_pom_array(results, boxes, header, map_frame))
-        cuts.append(tuple(r.cut for r in results if r.ok))
-    return tuple(arrays), tuple(cuts)
+    return tuple(arrays)
