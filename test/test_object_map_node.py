@@ -129,9 +129,11 @@ def test_map_of_real_boxes_and_the_same_markers_after_kill9_of_node_and_server(
     stored_labels = {m.label.name for a in first for m in a.msgs if m.label.confidence >= 0.35}
     assert {o.label for o in objects} <= stored_labels - {'person'}
     assert {o.label for o in objects} >= {'keyboard', 'tvmonitor', 'laptop'}
-    # Every kept box is in the weights, the unconfirmed objects' too (they are kept, not served).
-    assert sum(o.weight for o in expected.objects()) == sum(1 for a in first for m in a.msgs
-                                                            if m.label.confidence >= 0.35 and m.label.name != 'person')
+    # Every kept box is in the counts, the unconfirmed objects' too (they are kept, not served);
+    # a cut view of an object seen whole counts without weight (cut_views).
+    kept = sum(1 for a in first for m in a.msgs if m.label.confidence >= 0.35 and m.label.name != 'person')
+    assert sum(o.times_seen for o in expected.objects()) == kept
+    assert sum(o.weight for o in expected.objects()) < kept
     assert min(o.times_seen for o in objects) >= FusionConfig().min_times_seen
     unconfirmed = [o.id for o in expected.objects() if not expected.is_confirmed(o)]
     assert unconfirmed and not set(unconfirmed) & {o.id for o in objects}
