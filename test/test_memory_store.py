@@ -4,13 +4,15 @@ import threading
 
 import pytest
 
-from test_object_map_core import PLACES, Stores, cups_array
+from object_map_rig import ObjectMapRig
+from test_object_map_core import PLACES, cups_array
+from yolo_store.mapping.fusion import FusionConfig
 from yolo_store.mapping.memory import MapMemory, NotReady
 from yolo_store.mapping.query import QueryError
 
 
 def test_history_from_the_log_and_from_the_stored_arrays_of_a_restored_map(mongo_server):
-    stores = Stores(mongo_server.uri)
+    stores = ObjectMapRig(mongo_server.uri, FusionConfig(min_times_seen=1))
     try:
         for seq in range(3):
             stores.history.insert(cups_array(seq))
@@ -60,7 +62,7 @@ def test_the_cup_on_the_table_nearest_to_a_point_and_where_each_is(mongo_server)
     on_table = ('cup', (1.2, 0.2, 0.80), (0.08, 0.08, 0.1))
     on_floor = ('cup', (0.5, 0.0, 0.05), (0.08, 0.08, 0.1))     # nearer to the point, on the floor
     laptop = ('laptop', (1.5, 0.2, 0.76), (0.3, 0.2, 0.02))
-    stores = Stores(mongo_server.uri)
+    stores = ObjectMapRig(mongo_server.uri, FusionConfig(min_times_seen=1))
     try:
         for seq in range(2):
             stores.history.insert(scene_array(seq, [table, on_table, on_floor, laptop]))
