@@ -70,7 +70,8 @@ def test_marked_unit_but_uses_the_database(mongo_server):
 
 
 def inner_pytest(tmp_path, text, *args):
-    shutil.copy(os.path.join(REPO, 'test', 'conftest.py'), str(tmp_path / 'conftest.py'))
+    for name in ('conftest.py', 'helpers.py'):      # conftest.py imports helpers
+        shutil.copy(os.path.join(REPO, 'test', name), str(tmp_path / name))
     shutil.copy(os.path.join(REPO, 'pytest.ini'), str(tmp_path / 'pytest.ini'))
     (tmp_path / 'test_inner.py').write_text(text)
     return subprocess.run([sys.executable, '-m', 'pytest', '-q', '-p', 'no:cacheprovider', '-rA', 'test_inner.py']
