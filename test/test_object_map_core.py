@@ -239,3 +239,43 @@ def test_a_rebuild_replays_deletes_and_clears_where_they_happened(stores):
     assert rebuilt.ready
     assert [(o.label, o.position) for o, _, _ in rebuilt.served_objects()] == live
     assert victim.position not in [p for _, p in live]
+
+
+@pytest.mark.db     # it connects (to a port where nothing listens)
+def test_a_signal_the_kernel_hands_to_another_thread_ends_the_wait_for_the_database():
+    """Python runs a signal handler in the main thread only, when that thread runs: a signal
+    delivered to another thread (the node's rospy and tf threads) must not wait for the end
+    of a retry_s wait for the database to be handled (a node then ignored SIGINT for up to
+    retry_s)."""
+    import signal
+    from yolo_store.mapping.object_map import ObjectMap
+    from yolo_store.storage.history import ArrayHistory
+    from yolo_store.storage.local_server import free_port
+    uri = 'mongodb://127.0.0.1:%d/?directConnection=true' % free_port()      # nothing listens there
+    m = ObjectMap(FusionConfig(), ArrayHistory(uri, timeout_s=0.2, bounded=True),
+                  ObjectStore(uri, timeout_ms=200), retry_s=60.0)
+    stop, rescued, handled = threading.Event(), threading.Event(), []
+
+    def on_signal(signum, frame):          # as rospy's SIGINT handler: shutdown sets the stop
+        handled.append(signum)
+        stop.set()
+
+    def sender():
+        while 'not reachable' not in m.not_ready_message():      # the main thread waits to retry
+            time.sleep(0.05)
+        signal.pthread_kill(threading.get_ident(), signal.SIGUSR1)   # to this thread, not the main one
+        if not stop.wait(10):              # the old wait slept on for retry_s
+            rescued.set()
+            stop.set()
+
+    previous = signal.signal(signal.SIGUSR1, on_signal)
+    thread = threading.Thread(target=sender, daemon=True)
+    thread.start()
+    try:
+        assert m.restore(stop) is False
+    finally:
+        thread.join()
+        signal.signal(signal.SIGUSR1, previous)
+        m.history.close()
+        m.object_store.close()
+    assert handled == [signal.SIGUSR1] and not rescued.is_set()

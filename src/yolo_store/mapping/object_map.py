@@ -93,6 +93,24 @@ class UpdateReport:
         self.more = more
 
 
+# Python runs signal handlers in the main thread only, and a signal the kernel hands to
+# another thread (the node's rospy and tf threads) does not wake the main thread from a
+# wait: a SIGINT would be handled only when the wait ends.  Waits of the main thread are
+# cut into slices of this length [s].
+WAIT_SLICE_S = 0.2
+
+
+def wait_interruptibly(event, timeout):
+    """``event.wait(timeout)`` in slices of WAIT_SLICE_S, so that signal handlers run meanwhile."""
+    deadline = time.monotonic() + timeout
+    while not event.is_set():
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return False
+        event.wait(min(left, WAIT_SLICE_S))
+    return True
+
+
 class ObjectMap:
     def __init__(self, config, history, object_store, tracker=None, frames=None, persist=True, rebuild=False,
                  max_arrays_per_update=2000, retry_s=2.0, include_unconfirmed=False, known_labels=(),
@@ -308,7 +326,7 @@ class ObjectMap:
             except DB_ERRORS as e:
                 self._status = 'database not reachable: %s' % short_error(e)
                 self._warn_throttled('restore', 10, 'database not reachable (%s); retrying' % short_error(e))
-                stop.wait(self.retry_s)
+                wait_interruptibly(stop, self.retry_s)
         self.log.info('stopped while waiting for the database')
         return None
 
