@@ -32,8 +32,10 @@ evidence of every frame's cloud):
     (``test/synthetic_room.py``: a slatted chair before a wall, a mug, a bottle, two
     monitors, a picture frame the detector calls a laptop in 3 frames), with every rule;
 ``..._<scene>_<variant>``  the same with rules of issue "rooms it was never tuned on" off:
-    ``before`` (none of them), ``class_sizes`` (the lifting's size fit alone), ``class_radius``
-    (and the class radius, without cut views), ``no_class_sizes`` / ``no_class_radius`` /
+    ``before`` (none of them), ``class_sizes`` (the default and the lifting's size fit), ``class_radius``
+    (and the class radius), ``no_cut_views_no_see_through`` (and the detection rate),
+    ``no_see_through`` (and cut views: the default with the lifting's ``see_through: false``,
+    the cluster at the box centre whatever it is), ``no_class_radius`` /
     ``no_detection_rate`` (every rule but that one), ``detection_rate_<r>`` (another min_detection_rate), and
     ``no_cut_views`` (the default with ``cut_views: false``: every box counts as whole, also
     those whose pom_msg says ``cut``); on fr1/desk also
@@ -64,8 +66,11 @@ from yolo_store.conversions.transforms import pose_to_matrix  # noqa: E402
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
 RULES_OFF = dict(class_radius_factor=0.0, min_detection_rate=0.0, cut_views=False)
 VARIANTS = (('before', 'before: none of the rules'), ('class_radius', '+ class radius'),
-            ('no_cut_views', '+ detection rate: the default without cut views (cut_views: false)'),
-            (None, '+ cut views: the default'), ('class_sizes', 'default + size fit (class_sizes: true)'),
+            ('no_cut_views_no_see_through', '+ detection rate'),
+            ('no_see_through', '+ cut views: the default without seen-through clusters (see_through: false)'),
+            (None, '+ seen-through clusters: the default'),
+            ('no_cut_views', 'default without cut views (cut_views: false)'),
+            ('class_sizes', 'default + size fit (class_sizes: true)'),
             ('no_class_radius', 'default without the class radius'),
             ('no_detection_rate', 'default without the detection rate'),
             ('input_416x416', 'default, detector input 416 x 416'),
@@ -203,11 +208,14 @@ def quality_fr1_desk():
     frames = tum_frames(folder)
     plain = [boxes_from_array(a)[0] for a in tum_pom_arrays(step=1, class_sizes=False)]
     sized = [boxes_from_array(a)[0] for a in tum_pom_arrays(step=1, class_sizes=True)]
-    assert len(frames) == len(sized) == len(plain)
+    centre = [boxes_from_array(a)[0] for a in tum_pom_arrays(step=1, see_through=False)]
+    assert len(frames) == len(sized) == len(plain) == len(centre)
     quality('fr1_desk', None, fuse_with_evidence(plain, frames, FusionConfig()), truth)
     for variant, boxes, config in (
-            ('before', plain, FusionConfig(**RULES_OFF)),
-            ('class_radius', plain, FusionConfig(min_detection_rate=0.0, cut_views=False)),
+            ('before', centre, FusionConfig(**RULES_OFF)),
+            ('class_radius', centre, FusionConfig(min_detection_rate=0.0, cut_views=False)),
+            ('no_cut_views_no_see_through', centre, FusionConfig(cut_views=False)),
+            ('no_see_through', centre, FusionConfig()),
             ('class_sizes', sized, FusionConfig()),
             ('no_class_radius', plain, FusionConfig(class_radius_factor=0.0)),
             ('no_detection_rate', plain, FusionConfig(min_detection_rate=0.0)),
@@ -247,10 +255,13 @@ def quality_synthetic_room():
     observations = synthetic_room.observe(frames=120)
     truth = synthetic_room.truth()
     sized = lifting.LiftParams(class_sizes=True)
+    centre = lifting.LiftParams(see_through=False)
     quality('synthetic_room', None, synthetic_room.room_map(observations, FusionConfig()), truth)
     for variant, params, config in (
-            ('before', lifting.LiftParams(), FusionConfig(**RULES_OFF)),
-            ('class_radius', lifting.LiftParams(), FusionConfig(min_detection_rate=0.0, cut_views=False)),
+            ('before', centre, FusionConfig(**RULES_OFF)),
+            ('class_radius', centre, FusionConfig(min_detection_rate=0.0, cut_views=False)),
+            ('no_cut_views_no_see_through', centre, FusionConfig(cut_views=False)),
+            ('no_see_through', centre, FusionConfig()),
             ('class_sizes', sized, FusionConfig()),
             ('no_class_radius', lifting.LiftParams(), FusionConfig(class_radius_factor=0.0)),
             ('no_detection_rate', lifting.LiftParams(), FusionConfig(min_detection_rate=0.0)),
@@ -283,20 +294,32 @@ def order_table(columns):
     return lines
 
 
-def write_table():
-    """The figures as tables in doc/benchmarks.md, between its bench:map_quality and
-    bench:map_quality_orders markers."""
-    scenes = ('fr1_desk', 'synthetic_room')
+# The README's map-quality table: the rules one after the other, and the size fit (opt-in).
+README_VARIANTS = ('before', 'class_radius', 'no_cut_views_no_see_through', 'no_see_through', None, 'class_sizes')
+
+
+def rule_rows(variants, scenes):
     lines = ['| rules | ' + ' | '.join('%s: F1 / precision / recall / shown (duplicates)' % sc
                                        for sc in scenes) + ' |',
              '|---|' + '---|' * len(scenes)]
-    for variant, text in VARIANTS:
+    texts = dict(VARIANTS)
+    for variant in variants:
         cells = []
         for sc in scenes:
             r = RESULTS.get((sc, variant))
             cells.append('%.2f / %.2f / %.2f / %d (%d)' % (r.f1, r.precision, r.recall, r.n_map, r.duplicates)
                          if r else '')
-        lines.append('| %s | %s |' % (text, ' | '.join(cells)))
+        lines.append('| %s | %s |' % (texts[variant], ' | '.join(cells)))
+    return lines
+
+
+def write_table():
+    """The figures as tables in doc/benchmarks.md, between its bench:map_quality and
+    bench:map_quality_orders markers, and the rules' rows in the README's map-quality section."""
+    scenes = ('fr1_desk', 'synthetic_room')
+    lines = rule_rows([v for v, _ in VARIANTS], scenes)
+    readme = rule_rows(README_VARIANTS, scenes) + ['', benchdoc.footer('bench_map_quality.py')]
+    benchdoc.write_block('map_quality', readme, path=os.path.join(ROOT, 'README.md'))
     lines.append('')
     lines.append('F1 at 0.5 m against %d and %d objects.' % tuple(RESULTS[sc, None].n_truth for sc in scenes))
     if DETECTOR_MS:

@@ -1,4 +1,4 @@
-"""The figures of ``make bench`` in doc/benchmarks.md (never in the README).
+"""The figures of ``make bench`` in doc/benchmarks.md (and the map-quality rows in the README).
 
 Each bench script owns the blocks between ``<!-- bench:NAME -->`` and ``<!-- /bench:NAME -->``
 that it writes and rewrites them on every run; a missing file or block is created (the

@@ -22,6 +22,7 @@ from yolo_store.mapping.existence import ExistenceTracker, evidence_step, prepar
 
 NO_TABLE = ((10.0, 10.1), (10.0, 10.1))
 SIZED = lifting.LiftParams(class_sizes=True)     # the size fit (off by default)
+BEFORE = lifting.LiftParams(see_through=False)   # the cluster at the box centre, whatever it is
 
 
 # ------------------------------------------------------------- see-through objects
@@ -59,15 +60,32 @@ def test_a_slatted_chair_across_a_table_is_lifted_at_its_slats_not_at_the_wall_b
     v, u = lifting.box_centre(box)
     assert xyz[v, u, 2] > wall_x - 0.2
 
-    old = lifting.lift_boxes(xyz, [box], pose, params=lifting.LiftParams(class_sizes=False), labels=['chair'])[0]
+    old = lifting.lift_boxes(xyz, [box], pose, params=BEFORE, labels=['chair'])[0]
     assert old.ok and old.centre[0] > wall_x - 0.1, old     # the failure: a chair in the wall
 
-    new = lifting.lift_boxes(xyz, [box], pose, params=SIZED, labels=['chair'])[0]
-    assert new.ok, new.reason
-    # Only the backrest shows (0.2 m behind the chair's middle); its hidden depth is taken
-    # as its width, as for every standing object.
-    assert abs(new.centre[0] - centre[0]) < 0.4 and new.centre[0] < wall_x - 0.5, new.centre
-    assert abs(new.centre[1]) < 0.05
+    # Both the default (the cluster seen through) and the size fit find the slats.
+    for params in (lifting.LiftParams(), SIZED):
+        new = lifting.lift_boxes(xyz, [box], pose, params=params, labels=['chair'])[0]
+        assert new.ok, new.reason
+        # Only the backrest shows (0.2 m behind the chair's middle); its hidden depth is taken
+        # as its width, as for every standing object.
+        assert abs(new.centre[0] - centre[0]) < 0.4 and new.centre[0] < wall_x - 0.5, (params, new.centre)
+        assert abs(new.centre[1]) < 0.05
+
+
+def test_a_chair_closer_to_the_wall_than_a_chair_is_big_is_not_taken_for_seen_through():
+    # 0.5 m from the wall: the slats and the wall could be one chair-sized thing, so the
+    # default keeps the cluster at the centre (the size fit, spanning and nearest, does not).
+    boxes, centre, size = slatted_chair(x=2.2)
+    wall_x = centre[0] + size[0] / 2 + 0.5
+    pose = camera_pose(position=(0.0, 0.0, 1.2), tilt_deg=5.0)
+    xyz = render(pose, boxes, table=((0.8, 1.9), (-1.0, 1.0)), wall_x=wall_x)
+    top = centre[2] + size[2] / 2
+    box = pixel_box(pose, (centre[0], centre[1], (0.75 + top) / 2), (size[0], size[1], top - 0.75))
+    default = lifting.lift_boxes(xyz, [box], pose, labels=['chair'])[0]
+    assert default.ok and default.centre[0] > wall_x - 0.1, default.centre
+    sized = lifting.lift_boxes(xyz, [box], pose, params=SIZED, labels=['chair'])[0]
+    assert sized.ok and sized.centre[0] < wall_x - 0.3, sized.centre
 
 
 @pytest.fixture(scope='module')
@@ -84,11 +102,21 @@ def _chairs(fused):
 def test_in_the_room_no_chair_stands_at_the_wall_or_on_the_table(room):
     synthetic_room, observations = room
     before = synthetic_room.room_map(observations, FusionConfig(class_radius_factor=0, min_detection_rate=0),
-                                     lifting.LiftParams(class_sizes=False))
+                                     BEFORE)
     assert any(p[0] > synthetic_room.WALL_X - 0.3 for p in _chairs(before))   # the failure: chairs in the wall
     fused = synthetic_room.room_map(observations, FusionConfig(), SIZED)
     chairs = _chairs(fused)
     assert chairs and all(abs(p[0] - 2.2) < 0.45 for p in chairs), chairs
+
+
+@pytest.mark.slow     # the room fixture
+def test_in_the_room_the_default_lifting_puts_no_chair_in_the_wall(room):
+    synthetic_room, observations = room
+    before = synthetic_room.room_map(observations, FusionConfig(), BEFORE)
+    assert any(p[0] > synthetic_room.WALL_X - 0.3 for p in _chairs(before))   # the failure: a chair in the wall
+    chairs = _chairs(synthetic_room.room_map(observations, FusionConfig()))
+    assert any(abs(p[0] - 2.2) < 0.45 for p in chairs), chairs
+    assert not any(p[0] > synthetic_room.WALL_X - 0.6 for p in chairs), chairs
 
 
 @pytest.mark.slow     # the room fixture

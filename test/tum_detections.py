@@ -25,23 +25,24 @@ NODE_THRESHOLD = 0.35   # the detector node's confidence_threshold
 
 
 def tum_pom_arrays(step=1, conf_threshold=0.25, map_frame='map', class_sizes=False, input_size=(416, 320),
-                   model=DEFAULT_MODEL):
+                   model=DEFAULT_MODEL, see_through=True):
     """One pom_Array (message_id 0) per ``step``-th frame with a ground-truth pose.
 
     The detector threshold is below the map's 0.35, so the map's own confidence
-    filter has boxes to drop.  ``class_sizes``: the lifting's size fit (as the node);
+    filter has boxes to drop.  ``class_sizes``, ``see_through``: the lifting's size fit and
+    its seen-through clusters (as the node's parameters);
     ``input_size``: the detector's network input (width, height); ``model``: its model.
     """
-    return _tum_arrays(step, conf_threshold, map_frame, class_sizes, input_size, model)
+    return _tum_arrays(step, conf_threshold, map_frame, class_sizes, input_size, model, see_through)
 
 
-@functools.lru_cache(maxsize=6)
-def _tum_arrays(step, conf_threshold, map_frame, class_sizes, input_size, model):
+@functools.lru_cache(maxsize=8)
+def _tum_arrays(step, conf_threshold, map_frame, class_sizes, input_size, model, see_through):
     folder = shared_data('tum_fr1_desk')
     frames = tum.read_frames(folder)
     trajectory = tum.Trajectory.load(shared_data('tum_fr1_desk', 'groundtruth.txt'))
     detector = Detector(model, conf_threshold=conf_threshold, input_size=input_size)
-    params = lifting.LiftParams(class_sizes=class_sizes)
+    params = lifting.LiftParams(class_sizes=class_sizes, see_through=see_through)
     arrays = []
     for frame in frames[::step]:
         pose = trajectory.pose_at(frame.stamp)

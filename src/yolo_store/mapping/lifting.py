@@ -20,6 +20,12 @@ Two estimators:
     robust percentile extents of those points in the gravity-aligned map frame.
     The hidden back of a standing object is completed by assuming it is at least
     as deep (along the horizontal viewing direction) as it is wide.
+    Seen through (``see_through``): when a nearer cluster fits the box's class and spans
+    the box about as much as the centre's, and the two lie further apart in depth than
+    the class's typical largest extent, they cannot both be the object, and the nearer
+    one is taken: the centre pixel looked through the object (a slatted chair's box
+    centre sees the cabinet behind it).  Clusters closer than that (a laptop's screen
+    and base) are parts of one object and the centre's is kept.
     With the box's class known (``class_sizes``), the depth cluster is instead one
     whose visible size fits the class: of those, the ones spanning the box the most
     (the box bounds the object; an occluder in front covers only a part of it), and of
@@ -60,6 +66,8 @@ class LiftParams:
     min_points: int = 10          # cluster: fewer valid points -> box dropped
     max_points: int = 4000        # cluster: larger boxes are read on a pixel grid of about this many
     min_fill: float = 0.3         # cluster: the depth cluster must span this share of the box's width and height
+    see_through: bool = True      # cluster: a nearer cluster that fits the class and spans the box, further
+                                  # than the class is big before the centre's, is the object seen through
     # cluster, boxes of a class in class_sizes: of the depth clusters whose visible
     # extents fit the class, the nearest of those spanning the box the most.  Visible
     # extents may exceed the largest side (a diagonal view shows up to sqrt(2) of a side,
@@ -346,6 +354,10 @@ def lift_cluster(xyz, box, map_from_camera, params=LiftParams(), valid=None, lab
     seed = float(xyz[seed_px[0, 0], seed_px[0, 1], 2]) if found[0] else None
     lo, hi = depth_cluster(pts[:, 2], seed, params.cluster_gap)
     inside = (box_pts[:, 2] >= lo) & (box_pts[:, 2] <= hi)
+    known = size_of(label) if params.see_through and label is not None else None
+    if known is not None and np.count_nonzero(inside) >= params.min_points:
+        lo, hi, inside = _seen_through(pts[:, 2], box_pts, rows, cols, k, box, map_from_camera, known,
+                                       valid.shape, params, lo, hi, inside)
     if np.count_nonzero(inside) < params.min_points:
         return Lifted(reason='only %d points in the depth cluster at the centre of box %s (need %d)'
                       % (np.count_nonzero(inside), tuple(box), params.min_points))
@@ -359,6 +371,32 @@ def lift_cluster(xyz, box, map_from_camera, params=LiftParams(), valid=None, lab
                           'width and %.0f%% of its height (need %.0f%%): a fragment, not the object'
                           % (tuple(box), 100 * fill_u, 100 * fill_v, 100 * params.min_fill))
     return cluster_from_points(apply(map_from_camera, box_pts[inside]), map_from_camera[:3, 3], params)
+
+
+def _at_border(box, shape):
+    h, w = shape
+    return box[0] <= 0 or box[1] <= 0 or box[2] >= w or box[3] >= h
+
+
+def _seen_through(shrunk_depths, box_pts, rows, cols, k, box, map_from_camera, size, shape, params, lo, hi, inside):
+    """The depth range (lo, hi) and points ``inside`` of the object when the centre's cluster
+    (lo, hi) was seen through it: the nearest cluster in front of it by more than the
+    class's typical largest extent (two clusters that far apart cannot both be the object)
+    that fits the class and spans the box at least as much, less SPAN_TIE (the slats of a
+    chair span its box as the cabinet behind them does).  Else the centre's, unchanged."""
+    centre_span = min(_fill(rows[inside], cols[inside], k, box, params.extent_percentile))
+    for near_lo, near_hi in depth_clusters(shrunk_depths, params.cluster_gap):
+        if lo - near_hi <= size.typical_extent:
+            break                        # nearest first: the rest are closer to the centre's
+        near = (box_pts[:, 2] >= near_lo) & (box_pts[:, 2] <= near_hi)
+        if np.count_nonzero(near) < params.min_points:
+            continue
+        span = min(_fill(rows[near], cols[near], k, box, params.extent_percentile))
+        if span < max(params.min_fill, centre_span - SPAN_TIE):
+            continue
+        if size_problem(apply(map_from_camera, box_pts[near]), size, _at_border(box, shape), params) is None:
+            return near_lo, near_hi, near
+    return lo, hi, inside
 
 
 def _outside(boxes, x0, y0, x1, y1, k):
@@ -377,9 +415,7 @@ def _lift_by_size(shrunk_depths, box_pts, rows, cols, k, box, map_from_camera, s
     box, the object spans it), the nearest of those that fill it about as much (a chair's
     slats span its box as the wall seen through them does).  A box with none is dropped,
     naming each cluster's fault."""
-    h, w = shape
-    xmin, ymin, xmax, ymax = box
-    at_border = xmin <= 0 or ymin <= 0 or xmax >= w or ymax >= h
+    at_border = _at_border(box, shape)
     faults, fitting = [], []
     for lo, hi in depth_clusters(shrunk_depths, params.cluster_gap):
         inside = (box_pts[:, 2] >= lo) & (box_pts[:, 2] <= hi)
