@@ -27,7 +27,7 @@ support_tolerance: 0.015       # cluster: m above the lowest layer still counted
 max_points: 4000               # cluster: larger boxes are read on a pixel grid of about this many pixels
 min_fill: 0.3                  # cluster: the depth cluster must span this share of the box's width and height
 see_through: true              # cluster: a nearer cluster that fits the class, spans the box and lies further
-                               # than the class is big before the centre's is the object seen through
+                               # than the class is deep before the centre's is the object seen through
 class_sizes: false             # cluster: true = the depth cluster whose visible size fits the box's
                                # class (class_sizes.py), spanning the box the most, the nearest of those
 size_max_factor: 1.5           # cluster: visible extents up to this times the class's largest ...

@@ -42,11 +42,11 @@ def slatted_chair(x=2.0, y=0.0, slat=0.025, gap=0.05):
     return boxes, np.array([x, y, top / 2]), np.array([w, w, top])
 
 
-def _chair_across_a_table():
-    """A slatted chair behind a table, a wall 0.9 m behind the chair, seen over the table:
-    (cloud, pose, the pixel box of the chair's visible part, its centre, its size)."""
+def _chair_across_a_table(wall_gap=0.9):
+    """A slatted chair behind a table, a wall ``wall_gap`` behind the chair, seen over the
+    table: (cloud, pose, the pixel box of the chair's visible part, its centre, its size, the wall's x)."""
     boxes, centre, size = slatted_chair(x=2.2)
-    wall_x = centre[0] + size[0] / 2 + 0.9
+    wall_x = centre[0] + size[0] / 2 + wall_gap
     pose = camera_pose(position=(0.0, 0.0, 1.2), tilt_deg=5.0)
     xyz = render(pose, boxes, table=((0.8, 1.9), (-1.0, 1.0)), wall_x=wall_x)
     top = centre[2] + size[2] / 2
@@ -54,8 +54,9 @@ def _chair_across_a_table():
     return xyz, pose, box, centre, size, wall_x
 
 
-def test_a_slatted_chair_across_a_table_is_lifted_at_its_slats_not_at_the_wall_behind():
-    xyz, pose, box, centre, size, wall_x = _chair_across_a_table()
+@pytest.mark.parametrize('wall_gap', [0.9, 0.75])
+def test_a_slatted_chair_across_a_table_is_lifted_at_its_slats_not_at_the_wall_behind(wall_gap):
+    xyz, pose, box, centre, size, wall_x = _chair_across_a_table(wall_gap)
     # The box centre looks through the gap between the middle slats at the wall.
     v, u = lifting.box_centre(box)
     assert xyz[v, u, 2] > wall_x - 0.2
@@ -73,15 +74,12 @@ def test_a_slatted_chair_across_a_table_is_lifted_at_its_slats_not_at_the_wall_b
         assert abs(new.centre[1]) < 0.05
 
 
-def test_a_chair_closer_to_the_wall_than_a_chair_is_big_is_not_taken_for_seen_through():
-    # 0.5 m from the wall: the slats and the wall could be one chair-sized thing, so the
-    # default keeps the cluster at the centre (the size fit, spanning and nearest, does not).
-    boxes, centre, size = slatted_chair(x=2.2)
-    wall_x = centre[0] + size[0] / 2 + 0.5
-    pose = camera_pose(position=(0.0, 0.0, 1.2), tilt_deg=5.0)
-    xyz = render(pose, boxes, table=((0.8, 1.9), (-1.0, 1.0)), wall_x=wall_x)
-    top = centre[2] + size[2] / 2
-    box = pixel_box(pose, (centre[0], centre[1], (0.75 + top) / 2), (size[0], size[1], top - 0.75))
+def test_a_chair_closer_to_the_wall_than_a_chair_is_deep_is_not_taken_for_seen_through():
+    # 0.5 m from the wall, less than a chair's typical depth: the slats and the wall could be
+    # one chair, so the default keeps the cluster at the centre (the size fit, spanning and
+    # nearest, does not).
+    xyz, pose, box, centre, size, wall_x = _chair_across_a_table(0.5)
+    assert lifting.size_of('chair').typical_depth > 0.55
     default = lifting.lift_boxes(xyz, [box], pose, labels=['chair'])[0]
     assert default.ok and default.centre[0] > wall_x - 0.1, default.centre
     sized = lifting.lift_boxes(xyz, [box], pose, params=SIZED, labels=['chair'])[0]

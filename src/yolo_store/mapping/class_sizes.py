@@ -23,6 +23,7 @@ products of the class, not one model.  Outdoor classes (vehicles, animals) are
 given wide ranges; a household robot rarely sees them, and a wrong size only costs
 the rule its effect there.
 """
+import math
 from dataclasses import dataclass
 
 
@@ -34,6 +35,12 @@ class ClassSize:
     min_height: float
     max_height: float
     typical_width: float     # the narrower horizontal side in its usual pose
+
+    @property
+    def typical_depth(self):
+        """How deep a typical one of the class is, seen from any side: the diagonal of a
+        square footprint of its typical width (a chair 0.64 m, a laptop 0.34 m)."""
+        return self.typical_width * math.sqrt(2)
 
 
 def _s(extent, height, width):

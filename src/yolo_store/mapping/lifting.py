@@ -22,10 +22,10 @@ Two estimators:
     as deep (along the horizontal viewing direction) as it is wide.
     Seen through (``see_through``): when a nearer cluster fits the box's class and spans
     the box about as much as the centre's, and the two lie further apart in depth than
-    the class's typical largest extent, they cannot both be the object, and the nearer
+    a typical one of the class is deep, the centre's is behind the object and the nearer
     one is taken: the centre pixel looked through the object (a slatted chair's box
     centre sees the cabinet behind it).  Clusters closer than that (a laptop's screen
-    and base) are parts of one object and the centre's is kept.
+    and base) are taken for parts of one object and the centre's is kept.
     With the box's class known (``class_sizes``), the depth cluster is instead one
     whose visible size fits the class: of those, the ones spanning the box the most
     (the box bounds the object; an occluder in front covers only a part of it), and of
@@ -67,7 +67,7 @@ class LiftParams:
     max_points: int = 4000        # cluster: larger boxes are read on a pixel grid of about this many
     min_fill: float = 0.3         # cluster: the depth cluster must span this share of the box's width and height
     see_through: bool = True      # cluster: a nearer cluster that fits the class and spans the box, further
-                                  # than the class is big before the centre's, is the object seen through
+                                  # than the class is deep before the centre's, is the object seen through
     # cluster, boxes of a class in class_sizes: of the depth clusters whose visible
     # extents fit the class, the nearest of those spanning the box the most.  Visible
     # extents may exceed the largest side (a diagonal view shows up to sqrt(2) of a side,
@@ -380,13 +380,15 @@ def _at_border(box, shape):
 
 def _seen_through(shrunk_depths, box_pts, rows, cols, k, box, map_from_camera, size, shape, params, lo, hi, inside):
     """The depth range (lo, hi) and points ``inside`` of the object when the centre's cluster
-    (lo, hi) was seen through it: the nearest cluster in front of it by more than the
-    class's typical largest extent (two clusters that far apart cannot both be the object)
-    that fits the class and spans the box at least as much, less SPAN_TIE (the slats of a
-    chair span its box as the cabinet behind them does).  Else the centre's, unchanged."""
+    (lo, hi) was seen through it: the nearest cluster in front of it by more than a
+    typical one of the class is deep (``ClassSize.typical_depth``) that fits the class
+    and spans the box at least as much, less SPAN_TIE (the slats of a chair span its box
+    as the cabinet behind them does).  Else the centre's, unchanged.  Too small a depth
+    costs little (a nearer part of the object is taken, a bicycle's near wheel); too large
+    a one leaves the object in the background."""
     centre_span = min(_fill(rows[inside], cols[inside], k, box, params.extent_percentile))
     for near_lo, near_hi in depth_clusters(shrunk_depths, params.cluster_gap):
-        if lo - near_hi <= size.typical_extent:
+        if lo - near_hi <= size.typical_depth:
             break                        # nearest first: the rest are closer to the centre's
         near = (box_pts[:, 2] >= near_lo) & (box_pts[:, 2] <= near_hi)
         if np.count_nonzero(near) < params.min_points:
