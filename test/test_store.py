@@ -408,8 +408,11 @@ def test_a_bounded_store_reports_a_hung_server_within_its_timeout(tmp_path):
                 start = time.monotonic()
                 with pytest.raises(pymongo.errors.PyMongoError) as e:
                     call()
-                # A correctness bound (one round trip each, no driver retry), not a speed target.
-                assert time.monotonic() - start < 2.0, (e.value, time.monotonic() - start)
+                # A correctness bound, not a speed target: without the timeout a call to a stopped
+                # server waits for ever (no socket timeout) or 30 s (server selection); with it,
+                # about 0.5 s, or twice that with the driver's one retry.  10 s leaves room for a
+                # loaded machine (2 s failed once in a full run).
+                assert time.monotonic() - start < 10.0, (e.value, time.monotonic() - start)
         finally:
             os.killpg(server.proc.pid, signal.SIGCONT)
         assert bounded.max_index() >= 1
