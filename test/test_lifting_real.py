@@ -174,3 +174,22 @@ def test_fr1_desk_cluster_lifts_monitors_and_laptops_the_thesis_loses():
         assert frac[label]['thesis'] < 0.7
         assert frac[label]['cluster'] > frac[label]['thesis'] + 0.3
     assert frac['keyboard']['cluster'] >= frac['keyboard']['thesis']
+
+
+@pytest.mark.parametrize('name', ['office1.pcd', 'milk_cartoon_all_small_clorox.pcd'])
+def test_seen_through_clusters_change_no_box_of_an_object_its_centre_sees(name):
+    # PCL's office (a monitor, two chairs) and bottles on a table: each detector box's
+    # centre pixel sees its object, so taking a nearer cluster for one seen through must
+    # change nothing here.
+    xyz, rgb = load(name)
+    detections = Detector(conf_threshold=0.25).detect(rgb)
+    assert len(detections) >= 3
+    boxes = [(int(d.xmin), int(d.ymin), int(d.xmax) + 1, int(d.ymax) + 1) for d in detections]
+    labels = [d.label for d in detections]
+    default = lifting.lift_boxes(xyz, boxes, np.eye(4), labels=labels)
+    centre = lifting.lift_boxes(xyz, boxes, np.eye(4), params=lifting.LiftParams(see_through=False), labels=labels)
+    assert sum(r.ok for r in default) >= 2
+    for label, a, b in zip(labels, default, centre):
+        assert a.ok == b.ok, label
+        if a.ok:
+            assert np.allclose(a.centre, b.centre) and np.allclose(a.size, b.size), label
