@@ -374,6 +374,7 @@ def lift_cluster(xyz, box, map_from_camera, params=LiftParams(), valid=None, lab
 
 
 def _at_border(box, shape):
+    """The (clipped) box touches the border of an image of ``shape`` (h, w): its object is seen in part."""
     h, w = shape
     return box[0] <= 0 or box[1] <= 0 or box[2] >= w or box[3] >= h
 
@@ -542,6 +543,6 @@ def lift_boxes(xyz, boxes, map_from_camera, estimator='cluster', params=LiftPara
         else:
             r = lift_thesis(xyz, box, map_from_camera, params, valid)
         r.note = problem
-        r.cut = box[0] <= 0 or box[1] <= 0 or box[2] >= w or box[3] >= h
+        r.cut = _at_border(box, (h, w))
         results.append(r)
     return results
