@@ -63,6 +63,9 @@ def test_a_slatted_chair_across_a_table_is_lifted_at_its_slats_not_at_the_wall_b
 
     old = lifting.lift_boxes(xyz, [box], pose, params=BEFORE, labels=['chair'])[0]
     assert old.ok and old.centre[0] > wall_x - 0.1, old     # the failure: a chair in the wall
+    # Without a size for the class (a model of your own), nothing says how deep it is.
+    unknown = lifting.lift_boxes(xyz, [box], pose, labels=['no such class'])[0]
+    assert np.allclose(unknown.centre, old.centre), unknown
 
     # Both the default (the cluster seen through) and the size fit find the slats.
     for params in (lifting.LiftParams(), SIZED):
