@@ -25,9 +25,9 @@ def anchors(path):
     return out
 
 
-def test_the_readme_is_a_front_page_of_at_most_265_lines():
+def test_the_readme_is_a_front_page_of_at_most_250_lines():
     with open(os.path.join(REPO, 'README.md')) as f:
-        assert len(f.read().splitlines()) <= 265
+        assert len(f.read().splitlines()) <= 250
 
 
 def test_every_relative_link_of_the_readme_and_doc_pages_leads_to_a_file_and_heading():
