@@ -36,20 +36,29 @@ def tum_pom_arrays(step=1, conf_threshold=0.25, map_frame='map', class_sizes=Fal
     return _tum_arrays(step, conf_threshold, map_frame, class_sizes, input_size, model, see_through)
 
 
-@functools.lru_cache(maxsize=8)
-def _tum_arrays(step, conf_threshold, map_frame, class_sizes, input_size, model, see_through):
+@functools.lru_cache(maxsize=4)
+def _detections(step, conf_threshold, input_size, model):
+    """(frame, pose, header, boxes) of every ``step``-th frame with a pose: the detector's
+    part, the same whatever the lifting's parameters."""
     folder = shared_data('tum_fr1_desk')
     frames = tum.read_frames(folder)
     trajectory = tum.Trajectory.load(shared_data('tum_fr1_desk', 'groundtruth.txt'))
     detector = Detector(model, conf_threshold=conf_threshold, input_size=input_size)
-    params = lifting.LiftParams(class_sizes=class_sizes, see_through=see_through)
-    arrays = []
+    out = []
     for frame in frames[::step]:
         pose = trajectory.pose_at(frame.stamp)
         if pose is None:
             continue
         header = Header(stamp=genpy.Time.from_sec(frame.stamp), frame_id='head_rgbd_sensor_rgb_frame')
-        boxes = boxes_message(detector.detect(tum.load_rgb(frame.rgb_path)), header).bounding_boxes
+        out.append((frame, pose, header, boxes_message(detector.detect(tum.load_rgb(frame.rgb_path)), header).bounding_boxes))
+    return tuple(out)
+
+
+@functools.lru_cache(maxsize=8)
+def _tum_arrays(step, conf_threshold, map_frame, class_sizes, input_size, model, see_through):
+    params = lifting.LiftParams(class_sizes=class_sizes, see_through=see_through)
+    arrays = []
+    for frame, pose, header, boxes in _detections(step, conf_threshold, input_size, model):
         xyz = depth_to_xyz(tum.load_depth(frame.depth_path), **tum.TUM_FR1_INTRINSICS)
         # Lifted as the node lifts them: the boxes it sees (at its detector's threshold, no
         # person) together, as each other's inner boxes; the others on their own.
