@@ -379,6 +379,20 @@ def _at_border(box, shape):
     return box[0] <= 0 or box[1] <= 0 or box[2] >= w or box[3] >= h
 
 
+def _clusters(shrunk_depths, box_pts, min_points, gap):
+    """(lo, hi, inside) of the box's depth clusters, nearest first, that hold at least
+    ``min_points`` of its points ``box_pts`` (``inside``: which); fewer are stray depths."""
+    for lo, hi in depth_clusters(shrunk_depths, gap):
+        inside = (box_pts[:, 2] >= lo) & (box_pts[:, 2] <= hi)
+        if np.count_nonzero(inside) >= min_points:
+            yield lo, hi, inside
+
+
+def _span(rows, cols, inside, k, box, params):
+    """The smaller of the shares of the box's width and height that the pixels ``inside`` span."""
+    return min(_fill(rows[inside], cols[inside], k, box, params.extent_percentile))
+
+
 def _seen_through(shrunk_depths, box_pts, rows, cols, k, box, map_from_camera, size, shape, params, lo, hi, inside):
     """The depth range (lo, hi) and points ``inside`` of the object when the centre's cluster
     (lo, hi) was seen through it: the nearest cluster in front of it by more than a
@@ -387,17 +401,14 @@ def _seen_through(shrunk_depths, box_pts, rows, cols, k, box, map_from_camera, s
     as the cabinet behind them does).  Else the centre's, unchanged.  Too small a depth
     costs little (a nearer part of the object is taken, a bicycle's near wheel); too large
     a one leaves the object in the background."""
-    centre_span = min(_fill(rows[inside], cols[inside], k, box, params.extent_percentile))
-    for near_lo, near_hi in depth_clusters(shrunk_depths, params.cluster_gap):
+    centre_span = _span(rows, cols, inside, k, box, params)
+    at_border = _at_border(box, shape)
+    for near_lo, near_hi, near in _clusters(shrunk_depths, box_pts, params.min_points, params.cluster_gap):
         if lo - near_hi <= size.typical_depth:
             break                        # nearest first: the rest are closer to the centre's
-        near = (box_pts[:, 2] >= near_lo) & (box_pts[:, 2] <= near_hi)
-        if np.count_nonzero(near) < params.min_points:
+        if _span(rows, cols, near, k, box, params) < max(params.min_fill, centre_span - SPAN_TIE):
             continue
-        span = min(_fill(rows[near], cols[near], k, box, params.extent_percentile))
-        if span < max(params.min_fill, centre_span - SPAN_TIE):
-            continue
-        if size_problem(apply(map_from_camera, box_pts[near]), size, _at_border(box, shape), params) is None:
+        if size_problem(apply(map_from_camera, box_pts[near]), size, at_border, params) is None:
             return near_lo, near_hi, near
     return lo, hi, inside
 
@@ -420,12 +431,9 @@ def _lift_by_size(shrunk_depths, box_pts, rows, cols, k, box, map_from_camera, s
     naming each cluster's fault."""
     at_border = _at_border(box, shape)
     faults, fitting = [], []
-    for lo, hi in depth_clusters(shrunk_depths, params.cluster_gap):
-        inside = (box_pts[:, 2] >= lo) & (box_pts[:, 2] <= hi)
-        if np.count_nonzero(inside) < params.min_points:
-            continue                     # a few stray depths: not worth naming
+    for lo, hi, inside in _clusters(shrunk_depths, box_pts, params.min_points, params.cluster_gap):
         where = 'at %.2f m' % ((lo + hi) / 2)
-        span = min(_fill(rows[inside], cols[inside], k, box, params.extent_percentile))
+        span = _span(rows, cols, inside, k, box, params)
         if span < params.min_fill:
             faults.append('%s spans %.0f%% of it' % (where, 100 * span))
             continue
