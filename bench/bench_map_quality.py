@@ -39,8 +39,9 @@ evidence of every frame's cloud):
     ``no_detection_rate`` (every rule but that one), ``detection_rate_<r>`` (another min_detection_rate), and
     ``no_cut_views`` (the default with ``cut_views: false``: every box counts as whole, also
     those whose pom_msg says ``cut``); on fr1/desk also
-    ``input_<W>x<H>`` (other detector input sizes) and ``int8`` (the default with the INT8
-    detector model ``yolov3-tiny-int8.onnx`` instead of the float one).
+    ``input_<W>x<H>`` (other detector input sizes), ``int8`` (the default with the INT8
+    detector model ``yolov3-tiny-int8.onnx`` instead of the float one) and ``yolov4_tiny``
+    (the default with YOLOv4-tiny, ``yolov4-tiny.onnx``, at the default input and threshold).
 """
 import collections
 import itertools
@@ -55,6 +56,7 @@ import benchdoc  # noqa: E402
 import synthetic_room  # noqa: E402
 from helpers import shared_data  # noqa: E402
 from tum_detections import tum_pom_arrays  # noqa: E402
+from yolo_store.detection.models import DEFAULT_MODEL  # noqa: E402
 from yolo_store.mapping import lifting
 from yolo_store.conversions import tum  # noqa: E402
 from yolo_store.conversions.cloud import depth_to_xyz  # noqa: E402
@@ -76,11 +78,12 @@ VARIANTS = (('before', 'before: none of the rules'), ('class_radius', '+ class r
             ('input_416x416', 'default, detector input 416 x 416'),
             ('input_640x480', 'default, detector input 640 x 480'),
             ('int8', 'default, INT8 detector model (yolov3-tiny-int8.onnx)'),
+            ('yolov4_tiny', 'default, YOLOv4-tiny detector model (yolov4-tiny.onnx)'),
             ('detection_rate_0.02', 'min_detection_rate 0.02'), ('detection_rate_0.05', 'min_detection_rate 0.05'),
             ('detection_rate_0.1', 'min_detection_rate 0.1'))
 RESULTS = {}   # (scene, variant) -> Score at 0.5 m
 ORDER_RESULTS = {}   # association variant -> its figures (report())
-DETECTOR_MS = {}   # (w, h) -> the detector's median ms per image
+DETECTOR_MS = {}   # (model, w, h) -> the detector's median ms per image
 ORDER_COLUMNS = (('thesis', '`thesis`'), ('overlap', '`overlap` (default)'),
                  ('overlap_no_cross_class', '`overlap`, `cross_class_min_iou: 0`'),
                  ('overlap_no_label_twins', '`overlap`, `label_twin_min_overlap: 0`'))
@@ -223,12 +226,14 @@ def quality_fr1_desk():
             ('detection_rate_%g' % r, plain, FusionConfig(min_detection_rate=r)) for r in (0.02, 0.05, 0.1)):
         quality('fr1_desk', variant, fuse_with_evidence(boxes, frames, config), truth)
     quality_input_sizes(frames, truth)
-    boxes = [boxes_from_array(a)[0] for a in tum_pom_arrays(step=1, model=INT8_MODEL)]
-    quality('fr1_desk', 'int8', fuse_with_evidence(boxes, frames, FusionConfig()), truth)
+    for variant, model in (('int8', INT8_MODEL), ('yolov4_tiny', YOLOV4_TINY_MODEL)):
+        boxes = [boxes_from_array(a)[0] for a in tum_pom_arrays(step=1, model=model)]
+        quality('fr1_desk', variant, fuse_with_evidence(boxes, frames, FusionConfig()), truth)
 
 
 INPUT_SIZES = ((416, 320), (416, 416), (640, 480))
 INT8_MODEL = 'yolov3-tiny-int8.onnx'
+YOLOV4_TINY_MODEL = 'yolov4-tiny.onnx'
 
 
 def quality_input_sizes(frames, truth):
@@ -240,15 +245,16 @@ def quality_input_sizes(frames, truth):
         boxes = [boxes_from_array(a)[0] for a in tum_pom_arrays(step=1, input_size=(w, h))]
         quality('fr1_desk', 'input_%dx%d' % (w, h), fuse_with_evidence(boxes, frames, FusionConfig()), truth)
     images = [tum.load_rgb(f.rgb_path) for f in tum.read_frames(shared_data('tum_fr1_desk'))[::10]]
-    for w, h in INPUT_SIZES:
-        detector = Detector(input_size=(w, h))
+    for model, (w, h) in [(DEFAULT_MODEL, size) for size in INPUT_SIZES] + [(YOLOV4_TINY_MODEL, INPUT_SIZES[0])]:
+        detector = Detector(model, input_size=(w, h))
         times = []
         for image in images:
             t = time.perf_counter()
             detector.detect(image)
             times.append((time.perf_counter() - t) * 1e3)
-        DETECTOR_MS[w, h] = float(np.median(times))
-        print('detector_ms_median_%dx%d: %.1f' % (w, h, DETECTOR_MS[w, h]))
+        DETECTOR_MS[model, w, h] = float(np.median(times))
+        name = '' if model == DEFAULT_MODEL else model[:-len('.onnx')].replace('-', '_') + '_'
+        print('detector_ms_median_%s%dx%d: %.1f' % (name, w, h, DETECTOR_MS[model, w, h]))
 
 
 def quality_synthetic_room():
@@ -323,8 +329,8 @@ def write_table():
     lines.append('')
     lines.append('F1 at 0.5 m against %d and %d objects.' % tuple(RESULTS[sc, None].n_truth for sc in scenes))
     if DETECTOR_MS:
-        lines.append('The detector\'s median time per fr1/desk image at each input size in this run: %s.'
-                     % ', '.join('%dx%d %.1f ms' % (w, h, ms) for (w, h), ms in sorted(DETECTOR_MS.items())))
+        lines.append('The detector\'s median time per fr1/desk image in this run: %s.'
+                     % ', '.join('%s %dx%d %.1f ms' % (m[:-5], w, h, ms) for (m, w, h), ms in sorted(DETECTOR_MS.items())))
     lines += ['', benchdoc.footer('bench_map_quality.py')]
     benchdoc.write_block('map_quality', lines, title='Map quality against ground truth')
     print('map_quality_table: doc/benchmarks.md')

@@ -1,6 +1,6 @@
 """Darknet cfg + weights -> ONNX: real YOLOv3-tiny weights, Debian's YOLOv2-tiny cfg
-against libdarknet with random weights, YOLOv4-tiny (route groups, scale_x_y) and
-mismatched cfg/weights pairs."""
+against libdarknet with random weights, YOLOv4-tiny (route groups, scale_x_y), its real
+weights against OpenCV's darknet reader, and mismatched cfg/weights pairs."""
 import json
 import os
 
@@ -16,6 +16,7 @@ from yolo_store.detection.models import models_dir as installed_models
 import darknet_reference
 
 DEBIAN_CFG = '/usr/share/darknet/cfg'
+DEBIAN_DATA = '/usr/share/darknet/data'
 
 # AlexeyAB's yolov4-tiny.cfg (training options left out); Debian's darknet predates it.
 YOLOV4_TINY_CFG = """
@@ -339,6 +340,42 @@ def test_yolov4_tiny_route_groups_and_scale_x_y(tmp_path):
     _, (coarse, fine) = run(model, 416, 320)
     assert coarse.shape == (1, 255, 10, 13) and fine.shape == (1, 255, 20, 26)
     assert np.isfinite(coarse).all() and np.isfinite(fine).all()
+
+
+def test_yolov4_tiny_real_weights_give_what_opencvs_darknet_reader_gives():
+    """The official YOLOv4-tiny weights (make setup, fetch_models --model yolov4-tiny) on a real
+    photo: each head's raw output, and the boxes and scores decoded from it (scale_x_y), are
+    those of OpenCV's own darknet importer (cv2.dnn, an implementation apart from ours)."""
+    import cv2
+    from yolo_store.detection.detector import decode_darknet_head
+    d = models_dir()
+    cfg, weights = os.path.join(d, 'yolov4-tiny.cfg'), os.path.join(d, 'yolov4-tiny.weights')
+    assert darknet.sha256_of(weights).startswith('cf9fbfd0')
+    model = onnx.load(os.path.join(d, 'yolov4-tiny.onnx'))
+    heads = heads_of(model)
+    image = cv2.imread(os.path.join(DEBIAN_DATA, 'dog.jpg'))
+    assert image is not None
+    rgb = cv2.resize(image[:, :, ::-1], (416, 320), interpolation=cv2.INTER_AREA)
+    x = (rgb.astype(np.float32) / 255).transpose(2, 0, 1)[None].copy()
+    net = cv2.dnn.readNetFromDarknet(cfg, weights)
+    net.setInput(x)
+    yolo_layers = list(net.getUnconnectedOutLayersNames())
+    names = list(net.getLayerNames())
+    feeds = [names[names.index(n) - 1] for n in yolo_layers]     # the permuted raw head before each
+    theirs = net.forward(feeds + yolo_layers)
+    ours = session(model).run(None, {darknet.INPUT_NAME: x})
+    found = 0
+    for raw, their_raw, their_boxes, head in zip(ours, theirs[:2], theirs[2:], heads):
+        np.testing.assert_allclose(raw.transpose(0, 2, 3, 1), their_raw, atol=1e-3)
+        boxes, scores = decode_darknet_head(raw, head, 416, 320, -1.0)
+        a, (_, _, gh, gw) = len(head['anchors']), raw.shape
+        ai, gy, gx = np.nonzero(np.ones((a, gh, gw)))
+        theirs_in_our_order = their_boxes[(gy * gw + gx) * a + ai]   # OpenCV: cell-major, anchors inside
+        np.testing.assert_allclose(boxes / [416, 320, 416, 320], theirs_in_our_order[:, :4], atol=1e-4)
+        kept = theirs_in_our_order[:, 5:] > 0                          # OpenCV zeroes scores below its threshold
+        np.testing.assert_allclose(scores[kept], theirs_in_our_order[:, 5:][kept], atol=1e-4)
+        found += int((scores > 0.35).sum())
+    assert found >= 3           # the dog, the bicycle and the car at least: a real photo, real scores
 
 
 def test_route_group_takes_the_second_half_and_batch_norm_folds(tmp_path):
