@@ -16,6 +16,7 @@
        doc="services or topics the player waits for before the first frame"/>
   <arg name="cloud_topic" default="hsrb/head_rgbd_sensor/depth_registered/rectified_points"/>
   <arg name="camera_frame" default="head_rgbd_sensor_rgb_frame"/>
+  <arg name="model" default="yolov3-tiny.onnx" doc="detector model, e.g. yolov4-tiny.onnx (doc/detector.md)"/>
   <!-- Depth scale and intrinsics of the sequence: empty = DATA/camera.yaml if the folder has one,
        else config/player.yaml; a value given here wins over both. -->
   <arg name="depth_scale" default="" doc="depth PNG value / depth_scale = metres (TUM 5000, millimetres 1000)"/>
@@ -35,6 +36,7 @@
     <arg name="cloud_topic" value="$(arg cloud_topic)"/>
     <arg name="camera_frame" value="$(arg camera_frame)"/>
     <arg name="rviz" value="$(arg rviz)"/>
+    <arg name="model" value="$(arg model)"/>
     <arg name="pipelined" value="$(arg pipelined)"/>
     <!-- The frames the player has out may both arrive before the detector takes one. -->
     <arg name="waiting_clouds" value="$(arg frames_in_flight)"/>

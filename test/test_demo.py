@@ -1,6 +1,8 @@
 """The demo's pure parts, and tools/demo.sh run twice on a few frames (fresh, then from the
-persisted map)."""
+persisted map; with another detector model, then the default one)."""
+import glob
 import os
+import re
 import subprocess
 
 import numpy as np
@@ -42,9 +44,11 @@ def test_floor_cloud_is_the_depth_in_the_map_frame():
     assert points.shape[0] == colors.shape[0] == np.isfinite(depth[::8, ::8]).sum()
 
 
-def _run_demo(out, frames):
-    env = dict(os.environ, DEMO_OUT=str(out), MAX_FRAMES=str(frames), DEMO_RVIZ='headless')
+def _run_demo(out, frames, rviz='headless', **settings):
+    env = dict(os.environ, DEMO_OUT=str(out), MAX_FRAMES=str(frames), DEMO_RVIZ=rviz, **settings)
     env.pop('DISPLAY', None)
+    if 'MODEL' not in settings:
+        env.pop('MODEL', None)
     r = subprocess.run(['bash', os.path.join(REPO, 'tools', 'demo.sh'), shared_data('tum_fr1_desk')],
                        env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
@@ -70,3 +74,25 @@ def test_demo_twice_fresh_then_persisted(tmp_path):
     assert '[demo] starting from the map persisted by the previous run' in second
     assert 'restored %d objects' % len(objects) in second
     assert 'same objects as at the end of the previous run: all %d match' % len(objects) in second
+
+
+def _yolo_log(out):
+    logs = glob.glob(str(out / 'ros_home' / 'log' / 'latest' / '*yolo*.log'))
+    assert logs, 'no yolo node log in %s' % out
+    with open(logs[0]) as f:
+        return f.read()
+
+
+@pytest.mark.e2e     # tools/demo.sh
+def test_demo_with_another_model_runs_it_and_starts_a_fresh_map(tmp_path):
+    out = tmp_path / 'demo_out'
+    bad = subprocess.run(['bash', os.path.join(REPO, 'tools', 'demo.sh'), shared_data('tum_fr1_desk')],
+                         env=dict(os.environ, DEMO_OUT=str(out), MODEL='yolov9.onnx'), capture_output=True, text=True,
+                         timeout=60)
+    assert bad.returncode == 2 and 'demo: MODEL=yolov9.onnx: no such model file; looked in' in bad.stderr
+    first = _run_demo(out, 8, rviz='off', MODEL='yolov4-tiny.onnx')
+    assert 'model yolov4-tiny.onnx' in first and 'sequence done: 8 frames through the mapping node' in first
+    assert re.search(r'yolo: darknet model \S*/yolov4-tiny\.onnx, 80 classes', _yolo_log(out))
+    second = _run_demo(out, 8, rviz='off')          # back to the default model
+    assert '[demo] fresh map (another detector model than last time)' in second
+    assert re.search(r'yolo: darknet model \S*/yolov3-tiny\.onnx, 80 classes', _yolo_log(out))

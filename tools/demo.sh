@@ -2,6 +2,7 @@
 # make demo: the whole yolo_store pipeline on a recorded TUM RGB-D sequence (doc/demo.md).
 #   bash tools/demo.sh [DATA]        DATA: a TUM-layout folder (default ../shared/data/tum_fr1_desk)
 # Environment: FRESH=1 forgets the persisted map first; MAX_FRAMES=N plays only N frames;
+# MODEL=file the detector's model (default yolov3-tiny.onnx, e.g. yolov4-tiny.onnx);
 # DEMO_OUT=dir (default demo_out); DEMO_RVIZ=headless|display|off (default: display when
 # DISPLAY is set, else headless under Xvfb).
 set -euo pipefail
@@ -14,13 +15,17 @@ if [ ! -d "$DATA" ]; then
   exit 2
 fi
 DATA="$(cd "$DATA" && pwd)"
+MODEL="${MODEL:-yolov3-tiny.onnx}"
 [ -n "${VIRTUAL_ENV:-}" ] || source "$ROOT/.build/setup.bash"
 # A clear message now rather than a player that stops at once.
-python3 - "$DATA" "$ROOT/config/player.yaml" <<'PY' || exit 2
+python3 - "$DATA" "$ROOT/config/player.yaml" "$MODEL" <<'PY' || exit 2
 import os, sys
 import yaml
 from yolo_store.conversions import tum
-folder, player_yaml = sys.argv[1:3]
+from yolo_store.detection import models
+folder, player_yaml, model = sys.argv[1:4]
+if not os.path.exists(models.resolve_model_file(model)):
+    sys.exit('demo: MODEL=%s: no such model file; looked in %s' % (model, models.describe_search_path()))
 try:
     frames = tum.read_frames(folder)
     if not os.path.exists(os.path.join(folder, 'groundtruth.txt')):
@@ -55,6 +60,8 @@ elif [ ! -d "$DB_DIR" ] || [ ! -f "$OUT/objects.csv" ]; then
   state=fresh; why="first run"
 elif [ "$(cat "$OUT/data.txt" 2>/dev/null)" != "$DATA" ]; then
   state=fresh; why="another sequence than last time"
+elif [ "$(cat "$OUT/model.txt" 2>/dev/null || echo yolov3-tiny.onnx)" != "$MODEL" ]; then
+  state=fresh; why="another detector model than last time"
 fi
 if [ $state = fresh ]; then
   rm -rf "$DB_DIR" "$OUT/objects.csv"
@@ -63,6 +70,7 @@ else
   echo "[demo] starting from the map persisted by the previous run (FRESH=1 make demo starts over)"
 fi
 echo "$DATA" > "$OUT/data.txt"
+echo "$MODEL" > "$OUT/model.txt"
 mkdir -p "$ROS_HOME"
 
 ports=($(python3 -c 'from yolo_store.storage.local_server import free_port; print(free_port(), free_port())'))
@@ -79,10 +87,10 @@ xdisplay=97
 while [ -e "/tmp/.X${xdisplay}-lock" ] || [ -e "/tmp/.X11-unix/X${xdisplay}" ]; do xdisplay=$((xdisplay + 1)); done
 
 start=$(date +%s)
-echo "[demo] $DATA -> $OUT (master $ROS_MASTER_URI, database $MONGO_URI, RViz $rviz_mode)"
+echo "[demo] $DATA -> $OUT (master $ROS_MASTER_URI, database $MONGO_URI, model $MODEL, RViz $rviz_mode)"
 # Node logs go to demo_out/launch.log; warnings, errors and the player's progress bar to the terminal.
 roslaunch -p "${ports[0]}" yolo_store demo.launch data:="$DATA" mongodb_uri:="$MONGO_URI" \
-  max_frames:="${MAX_FRAMES:-0}" \
+  max_frames:="${MAX_FRAMES:-0}" model:="$MODEL" \
   wait_for:="[yolo/detect, database/store, database/get_max_index, object_map/get_objects, demo/ready]" \
   > "$OUT/launch.log" &
 launch_pid=$!
