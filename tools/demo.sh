@@ -52,6 +52,7 @@ OUT="$(cd "$OUT" && pwd)"
 # The demo keeps its ROS home (logs, and the database of environment "demo") in demo_out,
 # so a run starts from the map the previous run persisted; `make clean` or FRESH=1 forget it.
 export ROS_HOME="$OUT/ros_home"
+export ROS_LOG_DIR="$ROS_HOME/log"      # also when the caller has one: the logs are the demo's output
 DB_DIR="$ROS_HOME/yolo_store/demo"
 state=persisted
 if [ "${FRESH:-0}" = 1 ]; then
