@@ -253,7 +253,7 @@ def quality_input_sizes(frames, truth):
             detector.detect(image)
             times.append((time.perf_counter() - t) * 1e3)
         DETECTOR_MS[model, w, h] = float(np.median(times))
-        name = '' if model == DEFAULT_MODEL else model[:-len('.onnx')].replace('-', '_') + '_'
+        name = '' if model == DEFAULT_MODEL else os.path.splitext(model)[0].replace('-', '_') + '_'
         print('detector_ms_median_%s%dx%d: %.1f' % (name, w, h, DETECTOR_MS[model, w, h]))
 
 
@@ -330,7 +330,8 @@ def write_table():
     lines.append('F1 at 0.5 m against %d and %d objects.' % tuple(RESULTS[sc, None].n_truth for sc in scenes))
     if DETECTOR_MS:
         lines.append('The detector\'s median time per fr1/desk image in this run: %s.'
-                     % ', '.join('%s %dx%d %.1f ms' % (m[:-5], w, h, ms) for (m, w, h), ms in sorted(DETECTOR_MS.items())))
+                     % ', '.join('%s %dx%d %.1f ms' % (os.path.splitext(m)[0], w, h, ms)
+                                  for (m, w, h), ms in sorted(DETECTOR_MS.items())))
     lines += ['', benchdoc.footer('bench_map_quality.py')]
     benchdoc.write_block('map_quality', lines, title='Map quality against ground truth')
     print('map_quality_table: doc/benchmarks.md')

@@ -15,7 +15,8 @@ if [ ! -d "$DATA" ]; then
   exit 2
 fi
 DATA="$(cd "$DATA" && pwd)"
-MODEL="${MODEL:-yolov3-tiny.onnx}"
+DEFAULT_MODEL=yolov3-tiny.onnx          # a run before MODEL existed used it too
+MODEL="${MODEL:-$DEFAULT_MODEL}"
 [ -n "${VIRTUAL_ENV:-}" ] || source "$ROOT/.build/setup.bash"
 # A clear message now rather than a player that stops at once.
 python3 - "$DATA" "$ROOT/config/player.yaml" "$MODEL" <<'PY' || exit 2
@@ -61,7 +62,7 @@ elif [ ! -d "$DB_DIR" ] || [ ! -f "$OUT/objects.csv" ]; then
   state=fresh; why="first run"
 elif [ "$(cat "$OUT/data.txt" 2>/dev/null)" != "$DATA" ]; then
   state=fresh; why="another sequence than last time"
-elif [ "$(cat "$OUT/model.txt" 2>/dev/null || echo yolov3-tiny.onnx)" != "$MODEL" ]; then
+elif [ "$(cat "$OUT/model.txt" 2>/dev/null || echo "$DEFAULT_MODEL")" != "$MODEL" ]; then
   state=fresh; why="another detector model than last time"
 fi
 if [ $state = fresh ]; then
